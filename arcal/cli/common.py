@@ -1,0 +1,122 @@
+"""Shared command-line pieces: unit-carrying flags, plausibility checks, output."""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+
+from arcal.conventions import DEFAULT_ALPHA_INFERIOR_RAD, DEFAULT_ALPHA_NASAL_RAD, DEFAULT_IPD_M, DEFAULT_NC_M
+from arcal.errors import InputError, UnitError
+from arcal.eye import EyeModel
+from arcal.io import to_jsonable
+from arcal.units import parse_angles_rad, parse_distance_m, parse_length_m, parse_vector_m
+from arcal.viewer import StereoViewer
+
+__all__ = ["add_eye_flags", "viewer_from_args", "emit", "flag_length", "flag_distance", "flag_point", "format_table"]
+
+
+def _wrap(parse, flag):
+    def conv(text):
+        try:
+            return parse(text, name=flag)
+        except UnitError as exc:
+            raise InputError(str(exc).split(": ", 1)[-1], field=flag) from None
+
+    return conv
+
+
+def flag_length(flag):
+    return _wrap(parse_length_m, flag)
+
+
+def flag_distance(flag):
+    return _wrap(parse_distance_m, flag)
+
+
+def flag_point(flag):
+    return _wrap(parse_vector_m, flag)
+
+
+def flag_angles(flag):
+    return _wrap(parse_angles_rad, flag)
+
+
+def check_range(value, lo, hi, *, field, unit_hint):
+    """Refuse implausible magnitudes with a hint at the unit that was probably meant."""
+    if not (lo <= value <= hi):
+        raise InputError(f"{value:g} m is implausible (expected {lo:g} to {hi:g} m); {unit_hint}", field=field)
+    return value
+
+
+def add_eye_flags(p, *, ipd=True):
+    if ipd:
+        p.add_argument("--ipd", default="64mm", help="no-parallax separation at straight-ahead gaze (default 64mm)")
+    p.add_argument("--nc", default="7.29mm", help="centre of rotation to no-parallax point (default 7.29mm)")
+    p.add_argument("--alpha", default="5deg,3deg", help="visual-axis angle: nasal,inferior (default 5deg,3deg)")
+    p.add_argument("--nc-right", default=None, help="the right eye's nc, when it differs")
+    p.add_argument("--alpha-right", default=None, help="the right eye's alpha, when it differs")
+    p.add_argument("--gaze-axis", choices=("visual", "optical"), default="visual", help="gaze vector model")
+
+
+def _model(nc_text, alpha_text, gaze_axis, nc_flag, alpha_flag) -> EyeModel:
+    nc = flag_length(nc_flag)(nc_text)
+    if not (0.0 <= nc <= 0.02):
+        raise InputError(f"{nc * 1e3:g} mm is implausible (expected 0 to 20 mm)", field=nc_flag)
+    a_n, a_i = flag_angles(alpha_flag)(alpha_text)
+    if max(abs(a_n), abs(a_i)) > math.radians(20):
+        raise InputError("alpha above 20 deg is implausible (the average eye: 5deg,3deg)", field=alpha_flag)
+    return EyeModel(nc_m=nc, alpha_nasal_rad=a_n, alpha_inferior_rad=a_i, gaze_axis=gaze_axis)
+
+
+def viewer_from_args(args) -> StereoViewer:
+    ipd = flag_length("--ipd")(args.ipd) if hasattr(args, "ipd") else DEFAULT_IPD_M
+    if not (0.040 <= ipd <= 0.090):
+        hint = " (did you mean mm?)" if 40 <= ipd <= 90 else ""
+        raise InputError(f"{ipd:g} m is implausible for an IPD (expected 40 to 90 mm){hint}", field="--ipd")
+    left = _model(args.nc, args.alpha, args.gaze_axis, "--nc", "--alpha")
+    right = _model(
+        args.nc_right or args.nc,
+        args.alpha_right or args.alpha,
+        args.gaze_axis,
+        "--nc-right" if args.nc_right else "--nc",
+        "--alpha-right" if args.alpha_right else "--alpha",
+    )
+    return StereoViewer.from_ipd(ipd, left, right=right)
+
+
+def check_fixation(point, *, field="--fixation"):
+    x, y, z = point
+    r = math.sqrt(x * x + y * y + z * z)
+    if z >= 0:
+        raise InputError("the fixation point must lie in front of the viewer (z < 0; the view direction is -z)", field=field)
+    if r > 1e4:
+        raise InputError(f"{r:g} m is implausibly far (at most 10 km)", field=field)
+    return point
+
+
+def format_table(rows, headers) -> str:
+    cells = [[str(h) for h in headers]] + [[c if isinstance(c, str) else _fmt(c) for c in r] for r in rows]
+    widths = [max(len(r[i]) for r in cells) for i in range(len(headers))]
+    line = lambda r: "  ".join(c.rjust(w) if i else c.ljust(w) for i, (c, w) in enumerate(zip(r, widths)))  # noqa: E731
+    return "\n".join([line(cells[0]), "  ".join("-" * w for w in widths)] + [line(r) for r in cells[1:]])
+
+
+def _fmt(v):
+    if v is None:
+        return "-"
+    if isinstance(v, float):
+        return f"{v:.6g}"
+    if isinstance(v, (list, tuple)):
+        return "(" + ", ".join(_fmt(x) for x in v) + ")"
+    return str(v)
+
+
+def emit(result: dict, args, text: str) -> int:
+    """Print ``result`` as JSON with ``--json``, else the human-readable ``text``."""
+    if getattr(args, "json", False):
+        json.dump(to_jsonable(result), sys.stdout, indent=2, allow_nan=False)
+        sys.stdout.write("\n")
+    else:
+        print(text)
+    return 0

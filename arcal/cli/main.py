@@ -1,0 +1,54 @@
+"""The ``arcal`` command. Each subcommand group lives in its own module of :mod:`arcal.cli`.
+
+Any :class:`~arcal.errors.ArcalError` (and argparse's own usage errors) ends the program with one
+line on stderr and exit code 2; ``--debug`` shows the traceback instead.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from arcal.errors import ArcalError
+
+__all__ = ["main", "build_parser"]
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line errors (exit code 2)."""
+
+    def error(self, message):  # noqa: D401 - argparse API
+        raise ArcalError(f"{self.prog}: {message}")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from arcal.cli import demo, predict
+
+    parser = _Parser(prog="arcal", description="Calibrate optical see-through AR headsets and score alignment.")
+    parser.add_argument("--debug", action="store_true", help="show tracebacks of errors")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    sub.required = True
+    for module in (predict, demo):
+        module.register(sub)
+    return parser
+
+
+def main(argv=None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    debug = "--debug" in argv
+    try:
+        args = build_parser().parse_args(argv)
+        return int(args.func(args) or 0)
+    except ArcalError as exc:
+        if debug:
+            raise
+        msg = str(exc).replace("\n", " ")
+        print(f"arcal: error: {msg}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("arcal: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,208 @@
+"""``arcal predict``: what the model eye predicts (eye points, disparity error, thresholds, figures)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from arcal.cli.common import (
+    add_eye_flags,
+    check_fixation,
+    emit,
+    flag_distance,
+    flag_length,
+    flag_point,
+    format_table,
+    viewer_from_args,
+)
+from arcal.conventions import EYES
+from arcal.disparity import disparity_map, straight_ahead_thresholds, vergence_error_arcmin
+from arcal.errors import InputError
+from arcal.io import atomic_write_bytes
+from arcal.perception import FIXATION_THRESHOLD_ARCMIN
+from arcal.viewer import MODES
+
+__all__ = ["register"]
+
+
+def register(sub):
+    p = sub.add_parser("predict", help="model predictions: eyes, disparity, threshold, map, horopter")
+    psub = p.add_subparsers(dest="what", metavar="WHAT", parser_class=type(p))
+    psub.required = True
+
+    e = psub.add_parser("eyes", help="centres of rotation, no-parallax points and gaze for a fixation")
+    add_eye_flags(e)
+    e.add_argument("--fixation", required=True, help="X,Y,Z with a unit, headset frame (e.g. 0,0,-0.3m)")
+    e.add_argument("--json", action="store_true")
+    e.set_defaults(func=cmd_eyes)
+
+    d = psub.add_parser("disparity", help="vergence error of a rendering mode at a fixation")
+    add_eye_flags(d)
+    d.add_argument("--fixation", required=True, help="X,Y,Z with a unit, headset frame")
+    d.add_argument("--display-distance", required=True, help="virtual image distance: 0.7m, 70cm, 1.4D or inf")
+    d.add_argument("--render", required=True, choices=MODES, help="rendering mode")
+    d.add_argument("--calibration-distance", default="2m", help="fine-tuning distance (default 2m)")
+    d.add_argument("--json", action="store_true")
+    d.set_defaults(func=cmd_disparity)
+
+    t = psub.add_parser("threshold", help="straight-ahead distances where the error reaches 1 JND")
+    add_eye_flags(t)
+    t.add_argument("--display-distance", required=True, help="0.7m, 70cm, 1.4D or inf")
+    t.add_argument("--render", required=True, choices=MODES)
+    t.add_argument("--jnd", type=float, default=1.0, help="level in JND (default 1)")
+    t.add_argument("--calibration-distance", default="2m")
+    t.add_argument("--json", action="store_true")
+    t.set_defaults(func=cmd_threshold)
+
+    m = psub.add_parser("map", help="Fig. 6: error and JND over eccentricity x distance, as a PNG")
+    add_eye_flags(m)
+    m.add_argument("--display-distance", required=True, help="0.7m, 70cm, 1.4D or inf")
+    m.add_argument("--render", required=True, choices=MODES)
+    m.add_argument("--calibration-distance", default="2m")
+    m.add_argument("--out", required=True, help="PNG file to write")
+    m.add_argument("--force", action="store_true", help="overwrite an existing file")
+    m.add_argument("--json", action="store_true")
+    m.set_defaults(func=cmd_map)
+
+    h = psub.add_parser("horopter", help="Fig. 4: Vieth-Mueller horopters of three eye models, as a PNG")
+    add_eye_flags(h)
+    h.add_argument("--fixation", default="0.1,0,-0.4m", help="X,Y,Z with a unit (default 0.1,0,-0.4m)")
+    h.add_argument("--out", required=True, help="PNG file to write")
+    h.add_argument("--force", action="store_true")
+    h.add_argument("--json", action="store_true")
+    h.set_defaults(func=cmd_horopter)
+
+    for parser in (e, d, t, m, h):
+        parser.add_argument("--debug", action="store_true", help=argparse_suppress())
+
+
+def argparse_suppress():
+    import argparse
+
+    return argparse.SUPPRESS
+
+
+def _display_distance(args):
+    d = flag_distance("--display-distance")(args.display_distance)
+    if not d > 0:
+        raise InputError("must be > 0", field="--display-distance")
+    if not math.isinf(d) and d < 0.05:
+        raise InputError(f"{d:g} m is implausibly near for a virtual image (did you mean cm or m?)", field="--display-distance")
+    return d
+
+
+def _calibration_distance(args):
+    d = flag_length("--calibration-distance")(args.calibration_distance)
+    if not (0.05 <= d <= 1e3):
+        raise InputError(f"{d:g} m is implausible (expected 5 cm to 1 km)", field="--calibration-distance")
+    return d
+
+
+def _fixation(args):
+    return np.array(check_fixation(flag_point("--fixation")(args.fixation)))
+
+
+def cmd_eyes(args) -> int:
+    viewer = viewer_from_args(args)
+    P = _fixation(args)
+    gaze, N = viewer.gaze(P)
+    out = {"ipd_mm": viewer.ipd_m * 1e3, "gaze_axis": args.gaze_axis, "fixation_m": P}
+    rows = []
+    for i, eye in enumerate(EYES):
+        rec = {
+            "rotation_center_m": viewer.centers_m[i],
+            "no_parallax_m": N[i],
+            "gaze_deg": np.degrees(gaze[i]),
+        }
+        out[eye] = rec
+        rows.append([eye, tuple(viewer.centers_m[i] * 1e3), tuple(N[i] * 1e3), tuple(np.degrees(gaze[i]))])
+    out["separation_mm"] = float(np.linalg.norm(N[1] - N[0]) * 1e3)
+    text = format_table(rows, ["eye", "C (mm)", "N (mm)", "gaze [th, tv] (deg)"])
+    text += f"\nno-parallax separation: {out['separation_mm']:.4f} mm (IPD {out['ipd_mm']:.4g} mm)"
+    return emit(out, args, text)
+
+
+def cmd_disparity(args) -> int:
+    viewer = viewer_from_args(args)
+    P = _fixation(args)
+    d = _display_distance(args)
+    err = float(
+        vergence_error_arcmin(
+            viewer, P, args.render, screen_distance_m=d, calibration_distance_m=_calibration_distance(args)
+        )
+    )
+    out = {
+        "render": args.render,
+        "display_distance_m": None if math.isinf(d) else d,
+        "display_at_infinity": math.isinf(d),
+        "fixation_m": P,
+        "vergence_error_arcmin": err,
+        "jnd": abs(err) / FIXATION_THRESHOLD_ARCMIN,
+        "jnd_unit_arcmin": FIXATION_THRESHOLD_ARCMIN,
+    }
+    text = format_table(
+        [[args.render, "inf" if math.isinf(d) else d, err, out["jnd"]]],
+        ["mode", "d (m)", "vergence error (arcmin)", "JND"],
+    )
+    return emit(out, args, text)
+
+
+def cmd_threshold(args) -> int:
+    viewer = viewer_from_args(args)
+    d = _display_distance(args)
+    if not (args.jnd > 0 and math.isfinite(args.jnd)):
+        raise InputError("must be a positive number of JND", field="--jnd")
+    res = straight_ahead_thresholds(
+        viewer, args.render, screen_distance_m=d, jnd_level=args.jnd, calibration_distance_m=_calibration_distance(args)
+    )
+    inv = lambda z: None if z is None else 1.0 / z  # noqa: E731
+    out = {
+        "render": args.render,
+        "display_distance_m": None if math.isinf(d) else d,
+        "display_at_infinity": math.isinf(d),
+        "jnd_level": args.jnd,
+        "near_m": res.near_m,
+        "near_diopters": inv(res.near_m),
+        "far_m": res.far_m,
+        "far_diopters": inv(res.far_m),
+    }
+    text = format_table(
+        [["near (nearer than d)", res.near_m, inv(res.near_m)], ["far (beyond d)", res.far_m, inv(res.far_m)]],
+        ["straight-ahead fixation", "distance (m)", "diopters"],
+    )
+    text += f"\nwhere {args.render} rendering reaches {args.jnd:g} JND against gaze-contingent eyes (d = {args.display_distance})"
+    return emit(out, args, text)
+
+
+def cmd_map(args) -> int:
+    from arcal.figures import map_png
+
+    viewer = viewer_from_args(args)
+    d = _display_distance(args)
+    dmap = disparity_map(viewer, args.render, screen_distance_m=d, calibration_distance_m=_calibration_distance(args))
+    png = map_png(
+        dmap,
+        title=f"{args.render} vs gaze-contingent, d = {args.display_distance}, IPD {viewer.ipd_m * 1e3:.4g} mm",
+    )
+    path = atomic_write_bytes(args.out, png, force=args.force)
+    out = {
+        "render": args.render,
+        "display_distance_m": None if math.isinf(d) else d,
+        "out": str(path),
+        "max_jnd": float(np.nanmax(dmap.jnd)),
+        "max_abs_error_arcmin": float(np.nanmax(np.abs(dmap.error_arcmin))),
+        "eccentricity_deg": [float(dmap.eccentricity_deg[0]), float(dmap.eccentricity_deg[-1])],
+        "distance_m": [float(dmap.distance_m[0]), float(dmap.distance_m[-1])],
+    }
+    return emit(out, args, f"wrote {path} (largest error {out['max_abs_error_arcmin']:.3g} arcmin, {out['max_jnd']:.3g} JND)")
+
+
+def cmd_horopter(args) -> int:
+    from arcal.figures import horopter_png
+
+    viewer = viewer_from_args(args)
+    P = _fixation(args)
+    png = horopter_png(viewer, P, title="horopters, fixation (" + ", ".join(f"{v:g}" for v in P) + ") m")
+    path = atomic_write_bytes(args.out, png, force=args.force)
+    return emit({"out": str(path), "fixation_m": P}, args, f"wrote {path}")

@@ -1,0 +1,36 @@
+"""arcal's exception classes. All subclass :class:`ValueError`, so callers may catch either.
+
+The command line turns any :class:`ArcalError` into one line on stderr and exit code 2
+(``--debug`` shows the traceback).
+"""
+
+from __future__ import annotations
+
+__all__ = ["ArcalError", "ArcalValueError", "InputError", "UnitError", "DegenerateError"]
+
+
+class ArcalError(ValueError):
+    """Base class of every error arcal raises on purpose."""
+
+
+class ArcalValueError(ArcalError):
+    """A value passed to a library function is out of its domain (names what it got)."""
+
+
+class UnitError(ArcalError):
+    """A quantity without a unit, with the wrong kind of unit, or with an implausible value."""
+
+
+class InputError(ArcalError):
+    """Bad input in a file or flag. ``source`` names the file (or flag), ``field`` the field."""
+
+    def __init__(self, message: str, *, source: str | None = None, field: str | None = None):
+        self.source = source
+        self.field = field
+        self.detail = message
+        parts = [p for p in (source, field) if p]
+        super().__init__(": ".join(parts + [message]))
+
+
+class DegenerateError(ArcalError):
+    """The geometry cannot determine the answer (coplanar points, parallel rays, ...)."""

@@ -1,0 +1,76 @@
+"""Safe file output: atomic writes (temporary file in the same folder, then rename), no clobbering.
+
+A failed run leaves no partial file behind; an existing result is replaced only with ``force``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from pathlib import Path
+
+from arcal.errors import InputError
+
+__all__ = ["atomic_write_bytes", "atomic_write_text", "atomic_write_json", "check_can_write", "to_jsonable"]
+
+
+def check_can_write(path, *, force: bool = False, flag: str = "--out") -> Path:
+    """Refuse to overwrite an existing file unless ``force``; check the folder exists."""
+    p = Path(path)
+    if p.exists() and not force:
+        raise InputError("exists already; pass --force to overwrite it", source=str(p), field=flag)
+    if p.exists() and p.is_dir():
+        raise InputError("is a folder, not a file", source=str(p), field=flag)
+    parent = p.parent if str(p.parent) else Path(".")
+    if not parent.is_dir():
+        raise InputError("folder does not exist", source=str(parent), field=flag)
+    return p
+
+
+def atomic_write_bytes(path, data: bytes, *, force: bool = False, flag: str = "--out") -> Path:
+    p = check_can_write(path, force=force, flag=flag)
+    fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp", dir=p.parent if str(p.parent) else ".")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, p)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except FileNotFoundError:
+            pass
+        raise
+    return p
+
+
+def atomic_write_text(path, text: str, **kw) -> Path:
+    return atomic_write_bytes(path, text.encode("utf-8"), **kw)
+
+
+def to_jsonable(obj):
+    """numpy arrays and scalars -> lists and floats; non-finite floats -> None (strict JSON)."""
+    import math
+
+    import numpy as np
+
+    if isinstance(obj, dict):
+        return {str(k): to_jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [to_jsonable(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return to_jsonable(obj.tolist())
+    if isinstance(obj, (np.floating, float)):
+        f = float(obj)
+        return f if math.isfinite(f) else None
+    if isinstance(obj, (np.integer,)):
+        return int(obj)
+    if isinstance(obj, np.bool_):
+        return bool(obj)
+    return obj
+
+
+def atomic_write_json(path, obj, **kw) -> Path:
+    return atomic_write_text(path, json.dumps(to_jsonable(obj), indent=2, allow_nan=False) + "\n", **kw)

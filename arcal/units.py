@@ -1,0 +1,89 @@
+"""Quantities with units, as the command line and profile files write them.
+
+``64mm``, ``0.7m``, ``70cm``, ``inf``, ``1.5D`` (diopters, distances only), ``5deg``, ``30arcmin``,
+``0.1rad``. A bare number is refused: the unit is part of the value. Everything converts to SI
+(metres, radians); see :mod:`arcal.conventions`.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+
+from arcal.errors import UnitError
+
+__all__ = ["parse_length_m", "parse_angle_rad", "parse_distance_m", "parse_vector_m", "parse_angles_rad"]
+
+_LENGTH = {"mm": 1e-3, "cm": 1e-2, "m": 1.0}
+_ANGLE = {"deg": math.pi / 180.0, "arcmin": math.pi / 180.0 / 60.0, "arcsec": math.pi / 180 / 3600, "rad": 1.0}
+_NUM = r"[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?"
+_QTY = re.compile(rf"^\s*({_NUM})\s*([A-Za-z]*)\s*$")
+
+
+def _split(text: str, what: str, units: dict, *, name: str) -> tuple[float, str]:
+    m = _QTY.match(str(text))
+    if not m:
+        raise UnitError(f"{name}: cannot read {text!r} as a {what} (e.g. 1.5{next(iter(units))})")
+    value, unit = float(m.group(1)), m.group(2)
+    if not unit:
+        raise UnitError(f"{name}: {text!r} has no unit; write it with one of {', '.join(units)} (e.g. {text}{_example_unit(units)})")
+    if unit not in units:
+        raise UnitError(f"{name}: unknown unit {unit!r} in {text!r}; expected a {what} in {', '.join(units)}")
+    if not math.isfinite(value):
+        raise UnitError(f"{name}: {text!r} is not finite")
+    return value, unit
+
+
+def _example_unit(units: dict) -> str:
+    return "mm" if "mm" in units else next(iter(units))
+
+
+def parse_length_m(text: str, *, name: str = "length") -> float:
+    """A length with a unit (mm, cm, m) -> metres."""
+    value, unit = _split(text, "length", _LENGTH, name=name)
+    return value * _LENGTH[unit]
+
+
+def parse_distance_m(text: str, *, name: str = "distance") -> float:
+    """A viewing distance: a length (mm, cm, m), ``inf``, or diopters ``D`` (``0D`` is infinity) -> metres."""
+    s = str(text).strip()
+    if s.lower() in ("inf", "infinity", "+inf"):
+        return math.inf
+    m = _QTY.match(s)
+    if m and m.group(2) == "D":
+        diopters = float(m.group(1))
+        if diopters < 0:
+            raise UnitError(f"{name}: {text!r}: diopters must be >= 0")
+        return math.inf if diopters == 0 else 1.0 / diopters
+    units = dict(_LENGTH)
+    units["D"] = None
+    value, unit = _split(s, "distance", units, name=name)
+    return value * _LENGTH[unit]
+
+
+def parse_angle_rad(text: str, *, name: str = "angle") -> float:
+    """An angle with a unit (deg, arcmin, arcsec, rad) -> radians."""
+    value, unit = _split(text, "angle", _ANGLE, name=name)
+    return value * _ANGLE[unit]
+
+
+def _components(text: str, n: int | None, name: str) -> list[str]:
+    parts = [p.strip() for p in str(text).split(",")]
+    if n is not None and len(parts) != n:
+        raise UnitError(f"{name}: expected {n} comma-separated values, got {len(parts)} in {text!r}")
+    # A unit written once at the end applies to all: "0,0,-0.3m".
+    m = _QTY.match(parts[-1])
+    if m and m.group(2):
+        unit = m.group(2)
+        parts = [p if (_QTY.match(p) and _QTY.match(p).group(2)) else p + unit for p in parts]
+    return parts
+
+
+def parse_vector_m(text: str, *, name: str = "point") -> tuple[float, float, float]:
+    """``X,Y,Z<unit>`` (one unit for all) or ``Xmm,Ycm,Zm`` -> metres, headset frame."""
+    return tuple(parse_length_m(p, name=name) for p in _components(text, 3, name))
+
+
+def parse_angles_rad(text: str, *, name: str = "angles") -> tuple[float, float]:
+    """``A,B<unit>`` (one unit for both) or ``Adeg,Barcmin`` -> radians."""
+    return tuple(parse_angle_rad(p, name=name) for p in _components(text, 2, name))
