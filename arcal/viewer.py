@@ -28,7 +28,7 @@ import numpy as np
 from arcal.conventions import DEFAULT_IPD_M, EYES
 from arcal.display import Display
 from arcal.errors import ArcalValueError
-from arcal.eye import EyeModel, rotation_center_for_ipd, solve_gaze
+from arcal.eye import EyeModel, no_parallax_point, rotation_center_for_ipd, solve_gaze
 
 __all__ = ["MODES", "StereoViewer", "DEFAULT_CALIBRATION_DISTANCE_M"]
 
@@ -98,6 +98,20 @@ class StereoViewer:
             angles.append(np.stack([th, tv], -1))
             points.append(N)
         return np.stack(angles, -2), np.stack(points, -2)
+
+    def no_parallax_points_for_gaze_m(self, gaze_rad) -> np.ndarray:
+        """Eq. 2 for given gaze angles (..., 2, 2) ``[theta_h, theta_v]`` per eye -> (..., 2, 3).
+
+        For an eye tracker's (noisy, late) gaze rather than the exact fixation.
+        """
+        g = np.asarray(gaze_rad, float)
+        return np.stack(
+            [
+                no_parallax_point(self.centers_m[i], g[..., i, 0], g[..., i, 1], self.models[i], e)
+                for i, e in enumerate(EYES)
+            ],
+            -2,
+        )
 
     def no_parallax_points_m(self, fixation_m) -> np.ndarray:
         """N(theta) of both eyes fixating ``fixation_m`` (..., 3) -> (..., 2, 3)."""

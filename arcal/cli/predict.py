@@ -99,13 +99,22 @@ def _calibration_distance(args):
     return d
 
 
-def _fixation(args):
-    return np.array(check_fixation(flag_point("--fixation")(args.fixation)))
+def _fixation(args, viewer):
+    """The --fixation point: in front, not at an eye, within the eye's rotation range."""
+    P = np.array(check_fixation(flag_point("--fixation")(args.fixation)))
+    near = np.linalg.norm(P - viewer.centers_m, axis=-1).min()
+    if near < 0.02:
+        raise InputError(f"fixation point at the eye ({near * 1e3:.3g} mm from a centre of rotation; at least 20 mm)", field="--fixation")
+    gaze, _ = viewer.gaze(P)
+    worst = float(np.degrees(np.abs(gaze)).max())
+    if worst > 60.0:
+        raise InputError(f"fixation needs {worst:.1f} deg of eye rotation (beyond the eye's range, at most 60 deg)", field="--fixation")
+    return P
 
 
 def cmd_eyes(args) -> int:
     viewer = viewer_from_args(args)
-    P = _fixation(args)
+    P = _fixation(args, viewer)
     gaze, N = viewer.gaze(P)
     out = {"ipd_mm": viewer.ipd_m * 1e3, "gaze_axis": args.gaze_axis, "fixation_m": P}
     rows = []
@@ -125,7 +134,7 @@ def cmd_eyes(args) -> int:
 
 def cmd_disparity(args) -> int:
     viewer = viewer_from_args(args)
-    P = _fixation(args)
+    P = _fixation(args, viewer)
     d = _display_distance(args)
     err = float(
         vergence_error_arcmin(
@@ -202,7 +211,7 @@ def cmd_horopter(args) -> int:
     from arcal.figures import horopter_png
 
     viewer = viewer_from_args(args)
-    P = _fixation(args)
+    P = _fixation(args, viewer)
     png = horopter_png(viewer, P, title="horopters, fixation (" + ", ".join(f"{v:g}" for v in P) + ") m")
     path = atomic_write_bytes(args.out, png, force=args.force)
     return emit({"out": str(path), "fixation_m": P}, args, f"wrote {path}")
