@@ -12,7 +12,14 @@ from pathlib import Path
 
 from arcal.errors import InputError
 
-__all__ = ["atomic_write_bytes", "atomic_write_text", "atomic_write_json", "check_can_write", "to_jsonable"]
+__all__ = [
+    "atomic_write_bytes",
+    "atomic_write_text",
+    "atomic_write_json",
+    "atomic_output_dir",
+    "check_can_write",
+    "to_jsonable",
+]
 
 
 def check_can_write(path, *, force: bool = False, flag: str = "--out") -> Path:
@@ -74,3 +81,41 @@ def to_jsonable(obj):
 
 def atomic_write_json(path, obj, **kw) -> Path:
     return atomic_write_text(path, json.dumps(to_jsonable(obj), indent=2, allow_nan=False) + "\n", **kw)
+
+
+class atomic_output_dir:
+    """Build a folder under a temporary name beside ``path``; rename it into place on success.
+
+    On any error the temporary folder is removed and ``path`` is untouched. An existing non-empty
+    ``path`` is refused unless ``force`` (then it is replaced only once the new one is complete).
+    """
+
+    def __init__(self, path, *, force: bool = False, flag: str = "--out"):
+        self.path = Path(path)
+        self.force = force
+        if self.path.exists() and not self.path.is_dir():
+            raise InputError("exists and is not a folder", source=str(self.path), field=flag)
+        if self.path.exists() and any(self.path.iterdir()) and not force:
+            raise InputError("exists already and is not empty; pass --force to replace it", source=str(self.path), field=flag)
+        parent = self.path.parent
+        if not parent.is_dir():
+            raise InputError("folder does not exist", source=str(parent), field=flag)
+
+    def __enter__(self) -> Path:
+        self.tmp = Path(tempfile.mkdtemp(prefix=f".{self.path.name}.", dir=self.path.parent))
+        return self.tmp
+
+    def __exit__(self, exc_type, exc, tb):
+        import shutil
+
+        if exc_type is not None:
+            shutil.rmtree(self.tmp, ignore_errors=True)
+            return False
+        old = None
+        if self.path.exists():
+            old = self.path.with_name(f".{self.path.name}.old-{os.getpid()}")
+            os.replace(self.path, old)
+        os.replace(self.tmp, self.path)
+        if old is not None:
+            shutil.rmtree(old, ignore_errors=True)
+        return False

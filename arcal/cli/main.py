@@ -22,13 +22,13 @@ class _Parser(argparse.ArgumentParser):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from arcal.cli import demo, predict
+    from arcal.cli import demo, predict, psychophysics
 
     parser = _Parser(prog="arcal", description="Calibrate optical see-through AR headsets and score alignment.")
     parser.add_argument("--debug", action="store_true", help="show tracebacks of errors")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     sub.required = True
-    for module in (predict, demo):
+    for module in (predict, psychophysics, demo):
         module.register(sub)
     return parser
 
@@ -45,6 +45,11 @@ def main(argv=None) -> int:
         msg = str(exc).replace("\n", " ")
         print(f"arcal: error: {msg}", file=sys.stderr)
         return 2
+    except BrokenPipeError:  # e.g. `arcal ... --json | head`
+        import os
+
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
     except KeyboardInterrupt:
         print("arcal: interrupted", file=sys.stderr)
         return 130
