@@ -1,0 +1,98 @@
+"""The one adapter that owns the offscreen OpenGL context (pyrender).
+
+The backend is an argument (``'egl'`` works headless on Mesa; ``'osmesa'`` optional), set before
+OpenGL is first imported, never read from the environment deep inside. Cameras are given in the
+OpenCV convention (x right, y down, z forward); :func:`pose_gl_from_cv` here is the single place
+where arcal flips axes to OpenGL's (x right, y up, looking down -z). See ``docs/conventions.md``.
+
+pyrender facts this adapter respects (measured on these machines, DESIGN.md): one
+``OffscreenRenderer`` per process and size (a new one costs ~0.3 s; ``delete()`` terminates the
+shared EGL display and breaks every other live renderer, so renderers are never deleted); one scene
+is not bound to two live renderers; 4x MSAA is on.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+
+import numpy as np
+
+from arcal.conventions import T_GL_CV
+from arcal.errors import ArcalError
+
+__all__ = ["Renderer", "get_renderer", "pose_gl_from_cv", "BACKENDS"]
+
+BACKENDS = ("egl", "osmesa")
+_RENDERERS: dict = {}
+_BACKEND: str | None = None
+
+
+class RenderingUnavailable(ArcalError):
+    """No offscreen OpenGL context could be created."""
+
+
+def _select_backend(backend: str) -> None:
+    global _BACKEND
+    if backend not in BACKENDS:
+        raise RenderingUnavailable(f"unknown OpenGL backend {backend!r}; choose from {', '.join(BACKENDS)}")
+    if _BACKEND is not None and _BACKEND != backend:
+        raise RenderingUnavailable(f"OpenGL already initialised with {_BACKEND!r}; one backend per process")
+    current = os.environ.get("PYOPENGL_PLATFORM")
+    if "OpenGL" in sys.modules and current not in (None, backend):
+        raise RenderingUnavailable(f"OpenGL was imported with PYOPENGL_PLATFORM={current!r} before arcal chose {backend!r}")
+    os.environ["PYOPENGL_PLATFORM"] = backend
+    _BACKEND = backend
+
+
+def pose_gl_from_cv(R_head_cv, t_head_m) -> np.ndarray:
+    """4x4 pyrender camera pose from an OpenCV camera's orientation and position in the headset/world."""
+    T = np.eye(4)
+    T[:3, :3] = np.asarray(R_head_cv, float) @ T_GL_CV
+    T[:3, 3] = np.asarray(t_head_m, float)
+    return T
+
+
+class Renderer:
+    """Offscreen colour (and depth) rendering of a pyrender scene through a given camera."""
+
+    def __init__(self, width_px: int, height_px: int, *, backend: str = "egl"):
+        _select_backend(backend)
+        try:
+            import pyrender
+        except Exception as exc:  # ImportError, or the GL platform failing to load
+            raise RenderingUnavailable(f"pyrender/OpenGL ({backend}) could not be loaded: {exc}") from None
+        self.width_px, self.height_px = int(width_px), int(height_px)
+        try:
+            self._r = pyrender.OffscreenRenderer(self.width_px, self.height_px)
+        except Exception as exc:
+            raise RenderingUnavailable(f"could not create an offscreen {backend} context: {exc}") from None
+        self._pyrender = pyrender
+
+    def render(self, scene, camera_node, *, depth: bool = False):
+        """Render ``scene`` through ``camera_node`` (made it the main camera). Returns the RGB image
+        (H, W, 3) uint8, and the metric depth (H, W) float32 too when ``depth``."""
+        scene.main_camera_node = camera_node
+        color, z = self._r.render(scene, flags=self._pyrender.RenderFlags.FLAT)
+        return (color, z) if depth else color
+
+
+def _release_all():  # at exit, before the interpreter tears down PyOpenGL
+    for r in _RENDERERS.values():
+        try:
+            r._r.delete()
+        except Exception:  # noqa: BLE001 - best effort at shutdown only
+            pass
+    _RENDERERS.clear()
+
+
+def get_renderer(width_px: int, height_px: int, *, backend: str = "egl") -> Renderer:
+    """The process's renderer of that size (created once, kept: see the module notes)."""
+    key = (int(width_px), int(height_px), backend)
+    if key not in _RENDERERS:
+        if not _RENDERERS:
+            import atexit
+
+            atexit.register(_release_all)
+        _RENDERERS[key] = Renderer(width_px, height_px, backend=backend)
+    return _RENDERERS[key]

@@ -1,0 +1,35 @@
+"""Scene pieces: flat (unlit) textured quads for boards, cards, display images."""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["textured_quad", "add_camera"]
+
+
+def textured_quad(image, width_m: float, height_m: float, *, emissive: bool = True):
+    """A pyrender mesh: a ``width_m`` x ``height_m`` rectangle in its own x-y plane, image pixel
+    (0, 0) at the origin, image columns along +x and rows along +y (the board-frame convention of
+    :mod:`targets.charuco`), visible from both sides, unlit (rendered with RenderFlags.FLAT)."""
+    import pyrender
+
+    img = np.asarray(image)
+    if img.ndim == 2:
+        img = np.repeat(img[..., None], 3, axis=2)
+    if img.dtype != np.uint8:
+        raise ValueError("texture must be uint8")
+    v = np.array([[0, 0, 0], [width_m, 0, 0], [width_m, height_m, 0], [0, height_m, 0]], float)
+    # pyrender samples the image's first row at t = 1 (measured: t = 0 there renders it mirrored)
+    uv = np.array([[0, 1], [1, 1], [1, 0], [0, 0]], float)
+    faces = np.array([[0, 1, 2], [0, 2, 3]])
+    tex = pyrender.Texture(source=img, source_channels="RGB",
+                           sampler=pyrender.Sampler(magFilter=0x2601, minFilter=0x2703))  # LINEAR, LINEAR_MIPMAP_LINEAR
+    mat = pyrender.MetallicRoughnessMaterial(baseColorTexture=tex, doubleSided=True, metallicFactor=0.0,
+                                             roughnessFactor=1.0)
+    prim = pyrender.Primitive(positions=v, indices=faces, texcoord_0=uv, material=mat, mode=4)
+    return pyrender.Mesh([prim])
+
+
+def add_camera(scene, camera, pose_gl):
+    """Add a camera node at a pyrender (OpenGL) pose; returns the node."""
+    return scene.add(camera, pose=np.asarray(pose_gl, float))
