@@ -84,6 +84,6 @@ def parse_vector_m(text: str, *, name: str = "point") -> tuple[float, float, flo
     return tuple(parse_length_m(p, name=name) for p in _components(text, 3, name))
 
 
-def parse_angles_rad(text: str, *, name: str = "angles") -> tuple[float, float]:
-    """``A,B<unit>`` (one unit for both) or ``Adeg,Barcmin`` -> radians."""
-    return tuple(parse_angle_rad(p, name=name) for p in _components(text, 2, name))
+def parse_angles_rad(text: str, *, name: str = "angles", n: int = 2) -> tuple[float, ...]:
+    """``A,B<unit>`` (one unit for all) or ``Adeg,Barcmin`` -> ``n`` angles in radians."""
+    return tuple(parse_angle_rad(p, name=name) for p in _components(text, n, name))

@@ -49,6 +49,8 @@ __all__ = [
     "fit_model",
     "fit_auto",
     "geometry_warnings",
+    "rotation_center_estimate",
+    "ipd_from_fits",
     "reprojection_rms_px",
 ]
 
@@ -294,30 +296,56 @@ def _loo(al: Alignments, fitter, min_n: int, warns: list) -> float | None:
 # -- models given the display ---------------------------------------------------------------------
 
 
+def _eye_system(al: Alignments, screen: VirtualScreen, depth_m):
+    """Rows of the linear system whose solution E puts every alignment's physical point X on the
+    ray from E through its screen point S, scaled to screen pixels.
+
+    Collinearity of E, X and S is ``r(E) = (S - X) n.(X - E) - (X - E) h = 0`` with n the screen
+    normal and ``h = n.(c - X)``; it is linear in E, and ``r / n.(X - E)`` is exactly the on-screen
+    error ``S - S_pred``. ``depth_m`` (n,) is that depth ``n.(X - E)`` for an estimate of E.
+    """
+    n = screen.normal_m
+    S = screen.pixel_to_point(al.q_px)
+    X = al.X_m
+    h = (screen.center_m - X) @ n
+    D = S - X
+    U = screen.R_head_screen[:, :2].T / screen.pitch_m  # (2, 3): metres on the screen -> pixels
+    A = h[:, None, None] * np.eye(3)[None] - D[:, :, None] * n[None, None, :]  # (n, 3, 3)
+    b = -(D * (X @ n)[:, None] - X * h[:, None])
+    w = 1.0 / depth_m
+    A2 = np.einsum("ij,njk->nik", U, A) * w[:, None, None]
+    b2 = (b @ U.T) * w[:, None]
+    return A2.reshape(-1, 3), b2.reshape(-1)
+
+
 def fit_eye(al: Alignments, screen: VirtualScreen, *, loo: bool = True) -> SpaamFit:
-    """Eye point only: the least-squares intersection of the lines through each alignment's screen
-    point and its physical point (closed form, a 3x3 solve)."""
+    """Eye point only, given the measured screen: each alignment is a line through its screen point
+    and its physical point, and the eye lies on all of them. Closed form: a weighted linear least
+    squares in screen pixels (two 3x3 solves: the weights, the depth of each point from the eye, are
+    first taken from the headset origin, then from the first solution)."""
     warns = list(geometry_warnings(al, "eye"))
     if len(al) < MIN_ALIGNMENTS["eye"]:
         raise DegenerateError(f"the eye model needs at least 3 alignments, got {len(al)}")
-    S = screen.pixel_to_point(al.q_px)
-    d = al.X_m - S
-    d /= np.linalg.norm(d, axis=1, keepdims=True)
-    # sum_i (I - d d^T) (E - S_i) = 0
-    Pm = np.eye(3)[None] - d[:, :, None] * d[:, None, :]
-    A = Pm.sum(0)
-    b = np.einsum("nij,nj->i", Pm, S)
-    cond = float(np.linalg.cond(A))
-    if not math.isfinite(cond) or cond > 1e12:
-        raise DegenerateError(f"alignment lines are (nearly) parallel: condition number {cond:.3g}")
-    E = np.linalg.solve(A, b)
+    n = screen.normal_m
+    E = np.zeros(3)
+    for _ in range(2):
+        depth = (al.X_m - E) @ n
+        if np.any(depth <= 0):
+            raise DegenerateError("an aligned point lies behind the eye")
+        A, b = _eye_system(al, screen, depth)
+        sv = np.linalg.svd(A, compute_uv=False)
+        cond = float(sv[0] / sv[-1]) if sv[-1] > 0 else math.inf
+        if not math.isfinite(cond) or cond > 1e10:
+            raise DegenerateError(f"the alignment rays do not meet in a point: condition number {cond:.3g}")
+        E, *_ = np.linalg.lstsq(A, b, rcond=None)
     P = screen.projection_3x4(E)
     res = _project(P, al.X_m) - al.q_px
     rms = float(np.sqrt(np.mean(np.sum(res * res, axis=1))))
-    # eye-position uncertainty from the line-distance residuals
-    r = np.einsum("nij,nj->ni", Pm, E[None] - S)
     dof = 2 * len(al) - 3
-    sd = np.sqrt(np.diag(np.linalg.inv(A)) * float((r * r).sum()) / dof) if dof > 0 else None
+    sd = None
+    if dof > 0:
+        r = A @ E - b
+        sd = np.sqrt(np.diag(np.linalg.inv(A.T @ A)) * float(r @ r) / dof)
     fit = SpaamFit("eye", P, E, rms, cond, len(al), eye_position_sd_m=sd, warnings=tuple(warns), n_params=3,
                    residuals_px=res, screen=screen)
     if loo:
@@ -407,6 +435,28 @@ def fit_gc_eye_nc(al: Alignments, screen: VirtualScreen, eye: str, model: EyeMod
             al, lambda a: fit_gc_eye_nc(a, screen, eye, model, loo=False, refuse=False, start_m=C), 4, warns),
             warnings=tuple(warns))
     return fit
+
+
+def rotation_center_estimate(fit: SpaamFit, model: EyeModel, eye: str) -> np.ndarray:
+    """The centre of rotation C a fit implies, (3,) metres.
+
+    The gaze-contingent models fit C itself. The full and eye models find the centre of projection
+    of the alignment rays; in fixating SPAAM each ray leaves its N(theta) along the visual axis, so
+    every ray passes C at about the lateral part of ``N - C = R(-alpha)(0, 0, -nc)`` (0.63 mm
+    temporal, 0.38 mm up for the average eye): the rays meet near ``C + (n0x, n0y, 0)``. Through the
+    eye model, ``C = E - (n0x, n0y, 0)``; the IPD then follows from ``N(0) = C + n0``. (Without this
+    the IPD comes out about ``2 nc sin(alpha)`` = 1.3 mm too wide: DESIGN.md.)
+    """
+    if fit.model in ("gc-eye", "gc-eye-nc"):
+        return np.array(fit.eye_position_m)
+    n0 = model.offset_straight_m(eye)
+    return fit.eye_position_m - np.array([n0[0], n0[1], 0.0])
+
+
+def ipd_from_fits(fits: dict, model: EyeModel) -> float:
+    """No-parallax separation at straight-ahead gaze (metres) of two eyes' fits, through the eye model."""
+    n0 = [rotation_center_estimate(fits[e], model, e) + model.offset_straight_m(e) for e in ("left", "right")]
+    return float(np.linalg.norm(n0[1] - n0[0]))
 
 
 def fit_model(name: str, al: Alignments, *, screen: VirtualScreen | None = None, eye: str = "left",

@@ -16,7 +16,7 @@ import numpy as np
 
 from arcal.errors import ArcalValueError, InputError
 
-__all__ = ["CharucoBoard", "CharucoDetection", "detect_charuco", "NoBoardFound"]
+__all__ = ["CharucoBoard", "CharucoDetection", "DisplayPattern", "detect_charuco", "NoBoardFound"]
 
 DICTIONARIES = ("DICT_4X4_50", "DICT_4X4_100", "DICT_5X5_100", "DICT_5X5_250", "DICT_6X6_250", "DICT_APRILTAG_36h11")
 
@@ -139,3 +139,52 @@ def detect_charuco(image, board: CharucoBoard, *, min_corners: int = 6, source: 
     ids = ids.ravel().astype(int)
     order = np.argsort(ids)
     return CharucoDetection(ids[order], corners[order])
+
+
+@dataclass(frozen=True)
+class DisplayPattern:
+    """A ChArUco pattern drawn in display pixels: ``squares_x`` x ``squares_y`` squares of
+    ``square_px``, its top-left outer corner at display pixel edge ``origin_px`` (corner convention)."""
+
+    squares_x: int
+    squares_y: int
+    square_px: int
+    marker_px: int
+    origin_px: tuple[int, int] = (0, 0)
+    dictionary: str = "DICT_5X5_100"
+
+    @property
+    def board(self) -> CharucoBoard:
+        return CharucoBoard(self.squares_x, self.squares_y, float(self.square_px), float(self.marker_px),
+                            self.dictionary)
+
+    def corner_display_px(self) -> np.ndarray:
+        """(n, 2) display pixels (OpenCV, centres at integers) of the inner corners, by id."""
+        pts = self.board.corner_points()[:, :2]
+        return pts + np.asarray(self.origin_px, float) - 0.5
+
+    def image(self, width_px: int, height_px: int) -> np.ndarray:
+        """The display's image (H, W) uint8: the pattern on black (no light)."""
+        img = np.zeros((height_px, width_px), np.uint8)
+        b = self.board.image(self.square_px)
+        x0, y0 = self.origin_px
+        img[y0:y0 + b.shape[0], x0:x0 + b.shape[1]] = b
+        return img
+
+    def as_dict(self) -> dict:
+        return {"type": "charuco", "squares_x": self.squares_x, "squares_y": self.squares_y,
+                "square_px": self.square_px, "marker_px": self.marker_px, "origin_px": list(self.origin_px),
+                "dictionary": self.dictionary}
+
+    @classmethod
+    def fit(cls, width_px: int, height_px: int, square_px: int, marker_fraction: float = 0.7) -> "DisplayPattern":
+        sx, sy = width_px // square_px, height_px // square_px
+        if sx < 3 or sy < 3:
+            raise InputError(f"a {square_px} px pattern does not fit a {width_px} x {height_px} display",
+                             field="square_px")
+        ox, oy = (width_px - sx * square_px) // 2, (height_px - sy * square_px) // 2
+        n_markers = (sx * sy + 1) // 2
+        dictionary = "DICT_5X5_100" if n_markers <= 100 else "DICT_5X5_250" if n_markers <= 250 else None
+        if dictionary is None:
+            raise InputError(f"{n_markers} markers exceed the largest dictionary; use larger squares", field="square_px")
+        return cls(sx, sy, square_px, int(round(marker_fraction * square_px)), (ox, oy), dictionary)

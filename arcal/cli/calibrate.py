@@ -1,0 +1,286 @@
+"""``arcal calibrate camera|display|spaam`` and ``arcal station simulate``: the calibration station."""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from arcal.cli.common import emit, flag_angles, flag_length, format_table
+from arcal.conventions import EYES
+from arcal.errors import DegenerateError, InputError
+from arcal.io import atomic_write_json, atomic_write_text, check_can_write
+
+__all__ = ["register"]
+
+
+from arcal.progress import progress as _progress
+from arcal.progress import progress_done as _done
+
+
+def register(sub):
+    c = sub.add_parser("calibrate", help="calibrate the station camera, the display, the user's eyes")
+    csub = c.add_subparsers(dest="what", metavar="WHAT", parser_class=type(c))
+    csub.required = True
+
+    cam = csub.add_parser("camera", help="station camera intrinsics with mrcal (and OpenCV, side by side)")
+    cam.add_argument("captures", help="station capture folder (manifest.json)")
+    cam.add_argument("--out", required=True, help=".cameramodel file to write (mrcal's format)")
+    cam.add_argument("--lensmodel", default="LENSMODEL_OPENCV8")
+    cam.add_argument("--focal", default=None, help="focal length estimate in px (default: from the corners)")
+    cam.add_argument("--skip-undetected", action="store_true", help="leave out images with no board instead of failing")
+    cam.add_argument("--force", action="store_true")
+    cam.add_argument("--json", action="store_true")
+    cam.set_defaults(func=cmd_camera)
+
+    d = csub.add_parser("display", help="camera-through-display: virtual screens and display distance")
+    d.add_argument("captures")
+    d.add_argument("--camera", required=True, help="the station camera's .cameramodel")
+    d.add_argument("--out", required=True, help="display.json to write")
+    d.add_argument("--force", action="store_true")
+    d.add_argument("--json", action="store_true")
+    d.set_defaults(func=cmd_display)
+
+    s = csub.add_parser("spaam", help="eye positions and IPD from SPAAM alignments")
+    s.add_argument("alignments", help="CSV (eye,u_px,v_px,x_m,y_m,z_m[,fx_m,fy_m,fz_m]), a capture folder, "
+                                      "or with --format itoh a session folder")
+    s.add_argument("--display", help="display.json (needed by the eye, gc-eye and gc-eye-nc models)")
+    s.add_argument("--model", default="auto", choices=("full", "eye", "gc-eye", "gc-eye-nc", "auto"))
+    s.add_argument("--format", default="csv", choices=("csv", "itoh"))
+    s.add_argument("--nc", default="7.29mm", help="eye model nc for the gc models (default 7.29mm)")
+    s.add_argument("--alpha", default="5deg,3deg", help="eye model alpha (default 5deg,3deg)")
+    s.add_argument("--out", help="calibration file to write (display + eyes + provenance)")
+    s.add_argument("--force", action="store_true")
+    s.add_argument("--json", action="store_true")
+    s.set_defaults(func=cmd_spaam)
+
+    st = sub.add_parser("station", help="the calibration station")
+    ssub = st.add_subparsers(dest="what", metavar="WHAT", parser_class=type(st))
+    ssub.required = True
+    sim = ssub.add_parser("simulate", help="render a station capture of a simulated headset and user")
+    sim.add_argument("--headset", default="hololens1", help="profile name (data/headsets) or TOML path")
+    sim.add_argument("--user", default="atypical", help="profile name (data/users) or TOML path")
+    sim.add_argument("--station", default="default", help="profile name (data/stations) or TOML path")
+    sim.add_argument("--out", required=True, help="capture folder to write")
+    sim.add_argument("--seed", type=int, default=0)
+    sim.add_argument("--force", action="store_true")
+    sim.add_argument("--json", action="store_true")
+    sim.set_defaults(func=cmd_simulate)
+
+    for p in (cam, d, s, sim):
+        p.add_argument("--debug", action="store_true", help=argparse.SUPPRESS)
+
+
+# -- camera ---------------------------------------------------------------------------------------
+
+
+def detect_all(paths, board, size_px, *, skip: bool):
+    from calibration.capture import read_image
+    from targets.charuco import NoBoardFound, detect_charuco
+
+    dets, skipped = [], []
+    for i, p in enumerate(paths):
+        _progress(f"camera: detecting corners {i + 1}/{len(paths)}")
+        img = read_image(p, expect_size_px=size_px)
+        try:
+            dets.append(detect_charuco(img, board, source=str(p)))
+        except NoBoardFound:
+            if not skip:
+                _done()
+                raise
+            skipped.append(str(p))
+    _done()
+    return dets, skipped
+
+
+def cmd_camera(args) -> int:
+    from calibration.camera import calibrate_camera
+    from calibration.capture import load_capture
+
+    check_can_write(args.out, force=args.force)
+    cap = load_capture(args.captures)
+    if not cap.intrinsics_images:
+        raise InputError("lists no intrinsics images", source=str(cap.folder / "manifest.json"), field="intrinsics")
+    focal = None
+    if args.focal is not None:
+        try:
+            focal = float(str(args.focal).removesuffix("px"))
+        except ValueError:
+            raise InputError(f"{args.focal!r} is not a focal length in px", field="--focal") from None
+        if not (focal > 0 and math.isfinite(focal)):
+            raise InputError("must be > 0 px", field="--focal")
+    dets, skipped = detect_all(cap.intrinsics_images, cap.intrinsics_board, cap.camera_size_px, skip=args.skip_undetected)
+    _progress("camera: mrcal solve")
+    try:
+        cal = calibrate_camera(dets, cap.intrinsics_board, cap.camera_size_px, lensmodel=args.lensmodel, focal_px=focal)
+    except DegenerateError as exc:
+        raise InputError(str(exc), source=str(cap.folder)) from None
+    _done()
+    atomic_write_text(args.out, cal.cameramodel_text(), force=args.force)
+    out = cal.as_dict()
+    out["out"] = args.out
+    out["skipped_images"] = skipped
+    lens, intr = cal.model.intrinsics()
+    text = format_table(
+        [["mrcal", lens, f"{cal.rms_px:.4f}", f"{intr[0]:.2f}", f"{intr[1]:.2f}", f"{intr[2]:.2f}", f"{intr[3]:.2f}",
+          f"{cal.seconds * 1e3:.1f}"],
+         ["cv2.calibrateCamera", lens, f"{cal.opencv['rms_px']:.4f}", f"{cal.opencv['fx']:.2f}", f"{cal.opencv['fy']:.2f}",
+          f"{cal.opencv['cx']:.2f}", f"{cal.opencv['cy']:.2f}", f"{cal.opencv['seconds'] * 1e3:.1f}"]],
+        ["solver", "lens model", "RMS (px)", "fx", "fy", "cx", "cy", "time (ms)"],
+    )
+    u = cal.uncertainty_px
+    text += (f"\n{cal.n_observations} images, {cal.n_points} corners, {cal.n_outliers} outliers; worst residual "
+             f"{cal.worst_px:.3f} px\nmrcal projection uncertainty at {u['distance_m']:g} m: median {u['median_px']:.3f} px, "
+             f"worst {u['max_px']:.3f} px (worst direction, 1 sd)\nwrote {args.out}")
+    if skipped:
+        text += f"\nleft out {len(skipped)} image(s) with no board: {', '.join(skipped)}"
+    return emit(out, args, text)
+
+
+# -- display --------------------------------------------------------------------------------------
+
+
+def cmd_display(args) -> int:
+    from arcal.calfile import provenance
+    from calibration.camera import load_cameramodel
+    from calibration.capture import load_capture
+    from calibration.display import measure_display
+
+    check_can_write(args.out, force=args.force)
+    model = load_cameramodel(args.camera)
+    cap = load_capture(args.captures)
+    if not cap.display_views:
+        raise InputError("lists no display views", source=str(cap.folder / "manifest.json"), field="display_views")
+    if tuple(int(x) for x in model.imagersize()) != tuple(cap.camera_size_px):
+        raise InputError(f"camera model is {tuple(model.imagersize())} px, the captures {cap.camera_size_px}",
+                         source=str(args.camera), field="imagersize")
+    try:
+        m = measure_display(cap, model, progress=_progress)
+    except DegenerateError as exc:
+        raise InputError(str(exc), source=str(cap.folder)) from None
+    finally:
+        _done()
+    out = {"arcal": "display", "version": 1, **m.as_dict(), **provenance(captures=cap.folder, camera=args.camera)}
+    atomic_write_json(args.out, out, force=args.force)
+    rows = [[e, f"{getattr(m, e).distance_m:.4f}", f"{getattr(m, e).distance_sd_m * 1e3:.2f}",
+             f"{getattr(m, e).screen.pitch_m * 1e3:.5f}", tuple(np.round(getattr(m, e).screen.center_m * 1e3, 2)),
+             f"{getattr(m, e).rms_px:.3f}"] for e in EYES]
+    text = format_table(rows, ["eye", "d (m)", "sd (mm)", "pitch (mm)", "centre (mm)", "RMS (px)"])
+    text += (f"\ndisplay distance {m.distance_m:.4f} m +- {m.distance_sd_m * 1e3:.2f} mm (1 sd); screen centres "
+             f"{m.display.center_separation_m * 1e3:.2f} mm apart\nwrote {args.out}")
+    return emit(out, args, text)
+
+
+# -- SPAAM ----------------------------------------------------------------------------------------
+
+
+def _eye_model(args):
+    from arcal.eye import EyeModel
+
+    nc = flag_length("--nc")(args.nc)
+    if not (0 < nc <= 0.02):
+        raise InputError(f"{nc * 1e3:g} mm is implausible (0 to 20 mm)", field="--nc")
+    a = flag_angles("--alpha")(args.alpha)
+    return EyeModel(nc, a[0], a[1])
+
+
+def cmd_spaam(args) -> int:
+    from arcal.calfile import display_to_dict, load_display, provenance
+    from calibration.alignments import read_alignments_csv, read_itoh_session
+    from calibration.spaam import fit_auto, fit_model, ipd_from_fits, reprojection_rms_px, rotation_center_estimate
+
+    if args.out:
+        check_can_write(args.out, force=args.force)
+    display = load_display(args.display) if args.display else None
+    model = _eye_model(args)
+    ubitrack = None
+    src = Path(args.alignments)
+    if args.format == "itoh":
+        al, ubitrack = read_itoh_session(src)
+        sets = {"left": al}
+    else:
+        if src.is_dir():
+            if not (src / "manifest.json").exists():
+                raise InputError("a folder without manifest.json (for the Itoh dataset add --format itoh)", source=str(src))
+            src = src / "alignments.csv"
+        sets = read_alignments_csv(src)
+    if args.model != "full" and args.model != "auto" and display is None:
+        raise InputError(f"the {args.model} model needs the measured display", field="--display")
+    eyes_out, warnings, reasons, fits = {}, [], {}, {}
+    for eye, al in sets.items():
+        screen = display.screen(eye) if display is not None else None
+        try:
+            if args.model == "auto":
+                fit, allfits, why = fit_auto(al, screen=screen, eye=eye, model=model)
+                reasons[eye] = why
+                eyes_out[eye] = fit.as_dict()
+                eyes_out[eye]["models"] = {k: {"rms_px": f.rms_px, "loo_rms_px": f.loo_rms_px, "n_params": f.n_params,
+                                               "eye_position_m": f.eye_position_m} for k, f in allfits.items()}
+            else:
+                fit = fit_model(args.model, al, screen=screen, eye=eye, model=model)
+                eyes_out[eye] = fit.as_dict()
+        except DegenerateError as exc:
+            raise InputError(f"{eye} eye: {exc}", source=str(src)) from None
+        fits[eye] = fit
+        eyes_out[eye]["rotation_center_m"] = rotation_center_estimate(fit, model, eye)
+        warnings += [f"{eye}: {w}" for w in fit.warnings]
+        if ubitrack is not None:
+            eyes_out[eye]["ubitrack_rms_px"] = reprojection_rms_px(ubitrack, al.q_px, al.X_m)
+    chosen = {fits[e].model for e in fits}
+    out = {"model": chosen.pop() if len(chosen) == 1 else sorted(chosen), "eyes": eyes_out, "warnings": warnings}
+    if reasons:
+        out["reasons"] = reasons
+    if "left" in fits and "right" in fits:
+        # the no-parallax separation at straight-ahead gaze, through the eye model
+        out["ipd_mm"] = ipd_from_fits(fits, model) * 1e3
+    if args.out:
+        cal = {"arcal": "calibration", "version": 1, "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+               **out, "display": display_to_dict(display) if display is not None else None,
+               "eye_model": {"nc_mm": model.nc_m * 1e3, "alpha_deg": [math.degrees(model.alpha_nasal_rad),
+                                                                         math.degrees(model.alpha_inferior_rad)]},
+               **provenance(alignments=src, display=args.display)}
+        atomic_write_json(args.out, cal, force=args.force)
+        out["out"] = args.out
+    rows = []
+    for eye, f in fits.items():
+        rows.append([eye, f.model, len(sets[eye]), f"{f.rms_px:.3f}",
+                     "-" if f.loo_rms_px is None else f"{f.loo_rms_px:.3f}", f"{f.condition_number:.3g}",
+                     tuple(np.round(f.eye_position_m * 1e3, 2))]
+                    + ([f"{eyes_out[eye]['ubitrack_rms_px']:.3f}"] if ubitrack is not None else []))
+    headers = ["eye", "model", "n", "RMS (px)", "LOO RMS (px)", "cond", "eye position (mm)"] + \
+              (["Ubitrack RMS (px)"] if ubitrack is not None else [])
+    text = format_table(rows, headers)
+    if "ipd_mm" in out:
+        text += f"\nIPD {out['ipd_mm']:.2f} mm (no-parallax separation at straight-ahead gaze)"
+    for eye, why in reasons.items():
+        for k, r in why.items():
+            text += f"\n{eye} {k}: {r}"
+    for w in warnings:
+        text += f"\nwarning: {w}"
+    if args.out:
+        text += f"\nwrote {args.out}"
+    return emit(out, args, text)
+
+
+# -- station --------------------------------------------------------------------------------------
+
+
+def cmd_simulate(args) -> int:
+    from arcal.profiles import load_headset, load_station, load_user
+    from rendering.station import simulate_station
+
+    headset, user, station = load_headset(args.headset), load_user(args.user), load_station(args.station)
+    t0 = time.perf_counter()
+    truth = simulate_station(headset, user, station, args.out, seed=args.seed, force=args.force)
+    dt = time.perf_counter() - t0
+    out = {"out": args.out, "headset": headset.name, "user": user.name, "seconds": dt,
+           "truth": {"display_distance_m": [truth["display"][e]["distance_m"] for e in EYES],
+                     "ipd_mm": user.ipd_m * 1e3, "rotation_centers_m": truth["user"]["rotation_centers_m"]}}
+    text = (f"wrote {args.out} in {dt:.1f} s: {station.intrinsics_images} intrinsics images, "
+            f"{2 * len(station.eyebox_positions_m)} display views, {2 * station.alignments_per_eye} alignments "
+            f"(headset {headset.name}, user {user.name})")
+    return emit(out, args, text)

@@ -1,0 +1,269 @@
+"""Headset, user and station profiles (TOML under ``data/``), validated as they are read.
+
+Quantities are strings with units (``"2m"``, ``"34deg"``; :mod:`arcal.units`). A profile is named
+(``hololens1``: ``data/headsets/hololens1.toml``) or given as a path. Errors name the file and key.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from arcal.conventions import euler
+from arcal.display import Display, VirtualScreen, pitch_from_diagonal_fov
+from arcal.errors import InputError, UnitError
+from arcal.eye import EyeModel
+from arcal.tabular import read_toml
+from arcal.units import parse_angle_rad, parse_angles_rad, parse_distance_m, parse_length_m, parse_vector_m
+from arcal.viewer import StereoViewer
+
+__all__ = ["HeadsetProfile", "UserProfile", "StationProfile", "load_headset", "load_user", "load_station",
+           "data_dir", "resolve_profile"]
+
+
+def data_dir() -> Path:
+    """The ``data/`` folder (the repository's, or the copy installed inside the package)."""
+    here = Path(__file__).resolve().parent
+    for cand in (here.parent / "data", here / "_data"):
+        if cand.is_dir():
+            return cand
+    return here.parent / "data"
+
+
+def resolve_profile(name_or_path: str, kind: str) -> Path:
+    """``kind`` is 'headsets', 'users' or 'stations'. A name looks in ``data/<kind>/NAME.toml``."""
+    p = Path(name_or_path)
+    if p.suffix == ".toml" or p.exists():
+        if not p.exists():
+            raise InputError("no such profile file", source=str(p))
+        return p
+    cand = data_dir() / kind / f"{name_or_path}.toml"
+    if not cand.exists():
+        known = sorted(x.stem for x in (data_dir() / kind).glob("*.toml"))
+        raise InputError(f"unknown {kind[:-1]} profile {name_or_path!r}; known: {', '.join(known)} (or give a .toml path)",
+                         field=f"--{kind[:-1]}")
+    return cand
+
+
+class _Reader:
+    """Typed access to a TOML table with file/key-naming errors."""
+
+    def __init__(self, table: dict, source: str, prefix: str = ""):
+        self.t, self.source, self.prefix = table, source, prefix
+
+    def _key(self, k):
+        return f"{self.prefix}{k}"
+
+    def get(self, k, parse, default=None, *, required=True):
+        if k not in self.t:
+            if required and default is None:
+                raise InputError("missing", source=self.source, field=self._key(k))
+            return default
+        try:
+            return parse(self.t[k])
+        except (UnitError, ValueError, TypeError) as exc:
+            msg = str(exc).split(": ", 1)[-1]
+            raise InputError(msg, source=self.source, field=self._key(k)) from None
+
+    def sub(self, k, *, required=False) -> "_Reader":
+        v = self.t.get(k, {})
+        if not isinstance(v, dict):
+            raise InputError("must be a table", source=self.source, field=self._key(k))
+        if required and k not in self.t:
+            raise InputError("missing table", source=self.source, field=self._key(k))
+        return _Reader(v, self.source, f"{self._key(k)}.")
+
+    def check_keys(self, allowed):
+        extra = sorted(set(self.t) - set(allowed))
+        if extra:
+            raise InputError(f"unknown key (allowed: {', '.join(sorted(allowed))})", source=self.source,
+                             field=self._key(extra[0]))
+
+
+def _length(v):
+    return parse_length_m(str(v), name="value")
+
+
+def _angle(v):
+    return parse_angle_rad(str(v), name="value")
+
+
+def _positive_int(v):
+    if not isinstance(v, int) or isinstance(v, bool) or v < 1:
+        raise ValueError(f"must be a positive whole number, got {v!r}")
+    return v
+
+
+def _positive_float(v):
+    x = float(v)
+    if not (math.isfinite(x) and x > 0):
+        raise ValueError(f"must be a positive number, got {v!r}")
+    return x
+
+
+def _vector(v):
+    return np.array(parse_vector_m(str(v), name="value"))
+
+
+def _euler(v):
+    return np.array(parse_angles_rad(str(v), name="value", n=3))
+
+
+@dataclass(frozen=True)
+class HeadsetProfile:
+    """A headset: its datasheet display and (for simulation) its unit's true deviations."""
+
+    name: str
+    width_px: int
+    height_px: int
+    diagonal_fov_rad: float
+    distance_m: float
+    separation_m: float
+    distance_scale: float = 1.0
+    pitch_scale: float = 1.0
+    separation_offset_m: float = 0.0
+    offsets_m: tuple = (np.zeros(3), np.zeros(3))
+    rotations_rad: tuple = (np.zeros(3), np.zeros(3))
+    source: str = ""
+
+    def nominal_display(self) -> Display:
+        """The datasheet display: two screens facing the viewer at the nominal distance."""
+        return Display.symmetric(distance_m=self.distance_m, separation_m=self.separation_m, width_px=self.width_px,
+                                 height_px=self.height_px, diagonal_fov_rad=self.diagonal_fov_rad)
+
+    def true_display(self) -> Display:
+        """This unit's true display (headset frame of a user seated at the design eye point)."""
+        d = self.distance_m * self.distance_scale
+        pitch = pitch_from_diagonal_fov(self.width_px, self.height_px, self.diagonal_fov_rad, self.distance_m)
+        pitch *= self.distance_scale * self.pitch_scale
+        sep = self.separation_m + self.separation_offset_m
+        screens = []
+        for i, sx in enumerate((-1.0, 1.0)):
+            c = np.array([sx * sep / 2, 0.0, -d]) + self.offsets_m[i]
+            R = euler(*self.rotations_rad[i]) @ np.diag([1.0, -1.0, -1.0])
+            screens.append(VirtualScreen(c, R, self.width_px, self.height_px, pitch))
+        return Display(*screens)
+
+
+@dataclass(frozen=True)
+class UserProfile:
+    name: str
+    ipd_m: float
+    model: EyeModel
+    ipd_setting_m: float
+    source: str = ""
+
+    def viewer(self) -> StereoViewer:
+        return StereoViewer.from_ipd(self.ipd_m, self.model)
+
+
+@dataclass(frozen=True)
+class StationProfile:
+    name: str
+    camera_width_px: int
+    camera_height_px: int
+    focal_px: float
+    principal_px: np.ndarray
+    intrinsics_images: int
+    board: dict
+    eyebox_positions_m: np.ndarray
+    pattern_square_px: int
+    pattern_marker_fraction: float
+    alignments_per_eye: int
+    alignment_noise_px: float
+    alignment_depths_m: np.ndarray
+    source: str = ""
+
+    @property
+    def K(self) -> np.ndarray:
+        return np.array([[self.focal_px, 0, self.principal_px[0]], [0, self.focal_px, self.principal_px[1]], [0, 0, 1.0]])
+
+
+def load_headset(name_or_path: str) -> HeadsetProfile:
+    p = resolve_profile(name_or_path, "headsets")
+    r = _Reader(read_toml(p), str(p))
+    r.check_keys({"name", "description", "display"})
+    d = r.sub("display", required=True)
+    d.check_keys({"width_px", "height_px", "diagonal_fov", "distance", "separation", "actual"})
+    a = d.sub("actual")
+    a.check_keys({"distance_scale", "pitch_scale", "separation_offset", "left_offset", "right_offset",
+                  "left_rotation", "right_rotation"})
+    fov = d.get("diagonal_fov", _angle)
+    if not (0 < fov < math.radians(170)):
+        raise InputError("must be between 0 and 170 deg", source=str(p), field="display.diagonal_fov")
+    dist = d.get("distance", lambda v: parse_distance_m(str(v), name="value"))
+    if not (0.1 <= dist <= 100):
+        raise InputError(f"{dist:g} m is implausible for a virtual image (0.1 m to 100 m)", source=str(p),
+                         field="display.distance")
+    sep = d.get("separation", _length)
+    if not (0.03 <= sep <= 0.1):
+        raise InputError(f"{sep:g} m is implausible (30 to 100 mm; did you mean mm?)", source=str(p),
+                         field="display.separation")
+    z3 = "0mm,0mm,0mm"
+    return HeadsetProfile(
+        name=str(r.t.get("name", p.stem)),
+        width_px=d.get("width_px", _positive_int),
+        height_px=d.get("height_px", _positive_int),
+        diagonal_fov_rad=fov,
+        distance_m=dist,
+        separation_m=sep,
+        distance_scale=a.get("distance_scale", _positive_float, 1.0),
+        pitch_scale=a.get("pitch_scale", _positive_float, 1.0),
+        separation_offset_m=a.get("separation_offset", _length, 0.0),
+        offsets_m=(a.get("left_offset", _vector, _vector(z3)), a.get("right_offset", _vector, _vector(z3))),
+        rotations_rad=(a.get("left_rotation", _euler, np.zeros(3)), a.get("right_rotation", _euler, np.zeros(3))),
+        source=str(p),
+    )
+
+
+def load_user(name_or_path: str) -> UserProfile:
+    p = resolve_profile(name_or_path, "users")
+    r = _Reader(read_toml(p), str(p))
+    r.check_keys({"name", "description", "ipd", "nc", "alpha", "device"})
+    ipd = r.get("ipd", _length)
+    if not (0.04 <= ipd <= 0.09):
+        raise InputError(f"{ipd:g} m is implausible for an IPD (40 to 90 mm; did you mean mm?)", source=str(p),
+                         field="ipd")
+    nc = r.get("nc", _length, 7.29e-3)
+    if not (0 <= nc <= 0.02):
+        raise InputError(f"{nc * 1e3:g} mm is implausible (0 to 20 mm)", source=str(p), field="nc")
+    alpha = r.get("alpha", lambda v: parse_angles_rad(str(v), name="value"), (math.radians(5), math.radians(3)))
+    dev = r.sub("device")
+    dev.check_keys({"ipd_setting"})
+    setting = dev.get("ipd_setting", _length, ipd)
+    if not (0.04 <= setting <= 0.09):
+        raise InputError(f"{setting:g} m is implausible (40 to 90 mm)", source=str(p), field="device.ipd_setting")
+    return UserProfile(str(r.t.get("name", p.stem)), ipd, EyeModel(nc, alpha[0], alpha[1]), setting, str(p))
+
+
+def load_station(name_or_path: str = "default") -> StationProfile:
+    p = resolve_profile(name_or_path, "stations")
+    r = _Reader(read_toml(p), str(p))
+    r.check_keys({"name", "camera", "intrinsics", "display_measurement", "spaam"})
+    c, i, dm, s = r.sub("camera", required=True), r.sub("intrinsics"), r.sub("display_measurement"), r.sub("spaam")
+    pp = c.get("principal_px", lambda v: np.array([float(v[0]), float(v[1])]))
+    positions = dm.get("positions", lambda v: np.array([parse_vector_m(str(x), name="value") for x in v]),
+                       np.zeros((1, 3)))
+    if len(positions) < 2:
+        raise InputError("needs at least two camera positions in the eyebox", source=str(p),
+                         field="display_measurement.positions")
+    return StationProfile(
+        name=str(r.t.get("name", p.stem)),
+        camera_width_px=c.get("width_px", _positive_int),
+        camera_height_px=c.get("height_px", _positive_int),
+        focal_px=c.get("focal_px", _positive_float),
+        principal_px=pp,
+        intrinsics_images=i.get("images", _positive_int, 14),
+        board=i.get("board", dict, {"squares_x": 10, "squares_y": 7, "square_m": 0.035, "marker_m": 0.026}),
+        eyebox_positions_m=positions,
+        pattern_square_px=dm.get("square_px", _positive_int, 80),
+        pattern_marker_fraction=dm.get("marker_fraction", _positive_float, 0.7),
+        alignments_per_eye=s.get("alignments_per_eye", _positive_int, 20),
+        alignment_noise_px=s.get("noise_px", float, 2.0),
+        alignment_depths_m=s.get("depths", lambda v: np.array([parse_length_m(str(x), name="value") for x in v]),
+                                 np.array([0.5, 1.0, 1.5, 2.0])),
+        source=str(p),
+    )

@@ -1,0 +1,179 @@
+"""The simulated calibration station: renders what the station camera sees and writes the station
+capture format (``calibration/capture.py``) with pyrender, so measurement always runs on images.
+
+- intrinsics images: the camera looking at a ChArUco board in many poses;
+- display images: the camera at known positions in each eye's eyebox, looking through the true
+  (not the datasheet) display while it shows a ChArUco pattern; the station is dark, so the image is
+  the display's light alone;
+- alignments: a simulated user (true IPD, nc, alpha) aligning screen pixels with physical points
+  while fixating them, with human alignment noise;
+- ``truth.json``: the ground truth, for tests and reports only.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from arcal.conventions import EYES
+from arcal.io import atomic_output_dir, to_jsonable
+from arcal.progress import progress, progress_done
+from arcal.profiles import HeadsetProfile, StationProfile, UserProfile
+from rendering.cameras import MatrixCamera, gl_projection_from_K
+from rendering.context import get_renderer, pose_gl_from_cv
+from rendering.scene import textured_quad
+from targets.charuco import CharucoBoard, DisplayPattern
+
+__all__ = ["simulate_station", "R_HEAD_CAM_FORWARD", "board_poses", "simulate_alignments"]
+
+#: OpenCV camera looking along the headset's -z: columns x right, y down, z forward.
+R_HEAD_CAM_FORWARD = np.diag([1.0, -1.0, -1.0])
+
+
+def _progress(msg: str, quiet: bool):
+    progress(msg, quiet=quiet)
+
+
+def board_poses(n: int, board: CharucoBoard, K, size_px, rng) -> list[np.ndarray]:
+    """``n`` well-spread board poses (4x4, board -> camera, OpenCV) for intrinsics calibration: the
+    board's centre at pixels spread over the image, 0.45-0.85 m away, tilted up to 40 degrees."""
+    W, H = size_px
+    poses = []
+    grid = [(u, v) for v in (0.3, 0.5, 0.7) for u in (0.3, 0.5, 0.7)]
+    Kinv = np.linalg.inv(K)
+    bw, bh = board.size_m
+    for i in range(n):
+        u, v = grid[i % len(grid)] if i < len(grid) else rng.uniform(0.3, 0.7, 2)
+        dist = rng.uniform(0.5, 0.85)
+        ray = Kinv @ np.array([u * W, v * H, 1.0])
+        center = ray / ray[2] * dist
+        tilt = rng.uniform(-40, 40, 2) if i else np.zeros(2)
+        R = Rotation.from_euler("xyz", [tilt[0], tilt[1], rng.uniform(-20, 20)], degrees=True).as_matrix()
+        T = np.eye(4)
+        T[:3, :3] = R
+        T[:3, 3] = center - R @ np.array([bw / 2, bh / 2, 0.0])
+        poses.append(T)
+    return poses
+
+
+def _quad_pose_for_screen(screen) -> np.ndarray:
+    """Pose (4x4, headset) of a textured quad lying on ``screen``: origin at its top-left outer corner,
+    x along the screen's columns, y along its rows."""
+    T = np.eye(4)
+    T[:3, :3] = screen.R_head_screen
+    T[:3, 3] = screen.pixel_to_point([-0.5, -0.5])
+    return T
+
+
+def simulate_alignments(user: UserProfile, display, station: StationProfile, rng):
+    """Fixating SPAAM: for each eye, physical points X at the station's depths spread over the
+    screen; the user fixates X with N(theta(X)) and aligns the screen pixel where N->X meets the true
+    screen, with Gaussian noise. Returns rows ``(eye, u_px, v_px, x_m, y_m, z_m)``."""
+    viewer = user.viewer()
+    rows = []
+    for i, eye in enumerate(EYES):
+        scr = display.screen(eye)
+        n = station.alignments_per_eye
+        depths = np.resize(station.alignment_depths_m, n)
+        rng.shuffle(depths)
+        k = 0
+        while k < n:
+            q_target = rng.uniform([0.08, 0.08], [0.92, 0.92]) * [scr.width_px, scr.height_px]
+            S = scr.pixel_to_point(q_target)
+            E0 = viewer.static_points_m()[i]
+            X = E0 + (S - E0) * (depths[k] / -(S - E0)[2])
+            _, N = viewer.gaze(X)
+            q = scr.point_to_pixel(scr.intersect(N[i], X)) + rng.normal(0.0, station.alignment_noise_px, 2)
+            if not (0 <= q[0] <= scr.width_px - 1 and 0 <= q[1] <= scr.height_px - 1):
+                continue
+            rows.append((eye, q[0], q[1], *X))
+            k += 1
+    return rows
+
+
+def simulate_station(headset: HeadsetProfile, user: UserProfile, station: StationProfile, out_dir, *,
+                     seed: int = 0, force: bool = False, quiet: bool = False) -> dict:
+    """Render and write a full station capture into ``out_dir`` (atomically). Returns the truth."""
+    import pyrender
+    from PIL import Image
+
+    rng = np.random.default_rng(seed)
+    W, H = station.camera_width_px, station.camera_height_px
+    K = station.K
+    board = CharucoBoard.from_dict(station.board, source=station.source, field="intrinsics.board")
+    display = headset.true_display()
+    pattern = DisplayPattern.fit(headset.width_px, headset.height_px, station.pattern_square_px,
+                                 station.pattern_marker_fraction)
+    renderer = get_renderer(W, H)
+    cam = MatrixCamera(gl_projection_from_K(K, W, H, znear_m=0.01, zfar_m=50.0))
+    manifest = {
+        "arcal": "station-capture", "version": 1, "created_by": "arcal station simulate",
+        "headset": headset.name, "station": station.name,
+        "camera": {"width_px": W, "height_px": H},
+        "display": {"width_px": headset.width_px, "height_px": headset.height_px},
+        "targets": {"intrinsics_board": board.as_dict(), "display_pattern": pattern.as_dict()},
+        "intrinsics": [], "display_views": [], "alignments": "alignments.csv",
+    }
+    with atomic_output_dir(out_dir, force=force) as tmp:
+        (tmp / "intrinsics").mkdir()
+        (tmp / "display").mkdir()
+        # 1. intrinsics: board poses in front of the camera (camera frame = world)
+        scene = pyrender.Scene(bg_color=[0.55, 0.55, 0.55, 1.0])
+        board_node = scene.add(textured_quad(board.image(160), *board.size_m))
+        cam_node = scene.add(cam, pose=pose_gl_from_cv(np.eye(3), np.zeros(3)))
+        poses = board_poses(station.intrinsics_images, board, K, (W, H), rng)
+        for i, T in enumerate(poses):
+            _progress(f"station: intrinsics image {i + 1}/{len(poses)}", quiet)
+            scene.set_pose(board_node, T)
+            img = renderer.render(scene, cam_node)
+            name = f"intrinsics/{i:03d}.png"
+            Image.fromarray(img).save(tmp / name)
+            manifest["intrinsics"].append({"image": name})
+        # 2. through the display: the display's light only (a dark station)
+        pattern_img = pattern.image(headset.width_px, headset.height_px)
+        nominal = headset.nominal_display()
+        k = 0
+        for eye in EYES:
+            scr = display.screen(eye)
+            dscene = pyrender.Scene(bg_color=[0.0, 0.0, 0.0, 1.0])
+            dscene.add(textured_quad(pattern_img, scr.width_px * scr.pitch_m, scr.height_px * scr.pitch_m),
+                       pose=_quad_pose_for_screen(scr))
+            eye_point = np.array([nominal.screen(eye).center_m[0], 0.0, 0.0])
+            for j, offset in enumerate(station.eyebox_positions_m):
+                k += 1
+                _progress(f"station: display image {k}/{2 * len(station.eyebox_positions_m)}", quiet)
+                pos = eye_point + offset
+                node = dscene.add(cam, pose=pose_gl_from_cv(R_HEAD_CAM_FORWARD, pos))
+                img = renderer.render(dscene, node)
+                dscene.remove_node(node)
+                name = f"display/{eye}_{j:02d}.png"
+                Image.fromarray(img).save(tmp / name)
+                manifest["display_views"].append({"image": name, "eye": eye, "camera_position_m": pos,
+                                                  "camera_R_head_cam": R_HEAD_CAM_FORWARD})
+        # 3. SPAAM alignments of the simulated user
+        rows = simulate_alignments(user, display, station, rng)
+        buf = io.StringIO()
+        w = csv.writer(buf, lineterminator="\n")
+        w.writerow(["eye", "u_px", "v_px", "x_m", "y_m", "z_m"])
+        for r in rows:
+            w.writerow([r[0]] + [f"{x:.9g}" for x in r[1:]])
+        (tmp / "alignments.csv").write_text(buf.getvalue())
+        (tmp / "manifest.json").write_text(json.dumps(to_jsonable(manifest), indent=1) + "\n")
+        viewer = user.viewer()
+        truth = {
+            "headset": headset.name, "user": user.name, "seed": seed,
+            "camera_K": K,
+            "display": {eye: {"center_m": display.screen(eye).center_m, "R_head_screen": display.screen(eye).R_head_screen,
+                              "pitch_m": display.screen(eye).pitch_m,
+                              "distance_m": float(display.screen(eye).distance_from(np.zeros(3)))} for eye in EYES},
+            "user": {"ipd_m": user.ipd_m, "nc_m": user.model.nc_m, "alpha_nasal_rad": user.model.alpha_nasal_rad,
+                     "alpha_inferior_rad": user.model.alpha_inferior_rad,
+                     "rotation_centers_m": viewer.centers_m, "no_parallax_straight_m": viewer.static_points_m()},
+            "alignment_noise_px": station.alignment_noise_px,
+        }
+        (tmp / "truth.json").write_text(json.dumps(to_jsonable(truth), indent=1) + "\n")
+    progress_done(quiet=quiet)
+    return truth
