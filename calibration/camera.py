@@ -19,7 +19,34 @@ import numpy as np
 from arcal.errors import DegenerateError, InputError
 from targets.charuco import CharucoBoard, CharucoDetection
 
-__all__ = ["CameraCalibration", "calibrate_camera", "LENSMODELS", "load_cameramodel"]
+__all__ = ["CameraCalibration", "calibrate_camera", "LENSMODELS", "load_cameramodel", "captured_c_stderr"]
+
+
+class captured_c_stderr:
+    """Capture what C code (mrcal's solver) writes to file descriptor 2, so that stderr carries only
+    arcal's own messages; the text is kept in ``.text`` (and reported as the solver log)."""
+
+    def __enter__(self):
+        import os
+        import sys
+        import tempfile
+
+        sys.stderr.flush()
+        self._tmp = tempfile.TemporaryFile(mode="w+b")
+        self._saved = os.dup(2)
+        os.dup2(self._tmp.fileno(), 2)
+        self.text = ""
+        return self
+
+    def __exit__(self, *exc):
+        import os
+
+        os.dup2(self._saved, 2)
+        os.close(self._saved)
+        self._tmp.seek(0)
+        self.text = self._tmp.read().decode("utf-8", "replace")
+        self._tmp.close()
+        return False
 
 LENSMODELS = ("LENSMODEL_OPENCV8", "LENSMODEL_OPENCV5", "LENSMODEL_OPENCV4", "LENSMODEL_PINHOLE",
               "LENSMODEL_STEREOGRAPHIC")
@@ -37,6 +64,7 @@ class CameraCalibration:
     uncertainty_px: dict
     seconds: float
     opencv: dict
+    solver_log: object = None
 
     def as_dict(self) -> dict:
         lens, intr = self.model.intrinsics()
@@ -52,6 +80,7 @@ class CameraCalibration:
             "projection_uncertainty_px": self.uncertainty_px,
             "seconds": self.seconds,
             "opencv": self.opencv,
+            "solver_log": getattr(self.solver_log, "text", "") or "",
         }
 
     def cameramodel_text(self) -> str:
@@ -99,6 +128,16 @@ def calibrate_camera(detections: list[CharucoDetection], board: CharucoBoard, si
         img = [d.corners_px.astype(np.float32) for d in dets]
         K0 = cv2.initCameraMatrix2D(obj, img, (W, H))
         focal_px = float((K0[0, 0] + K0[1, 1]) / 2)
+    log = captured_c_stderr()
+    with log:
+        return _solve(dets, board, (W, H), lensmodel, focal_px, uncertainty_distance_m, obs, log)
+
+
+def _solve(dets, board, size_px, lensmodel, focal_px, uncertainty_distance_m, obs, log):
+    import mrcal
+
+    W, H = size_px
+    rows, cols = board.corners_shape
     t0 = time.perf_counter()
     idx = np.column_stack([np.arange(len(dets)), np.zeros(len(dets), int)]).astype(np.int32)
     imagersizes = np.array([[W, H]], dtype=np.int32)
@@ -139,9 +178,11 @@ def calibrate_camera(detections: list[CharucoDetection], board: CharucoBoard, si
     unc = {"distance_m": uncertainty_distance_m, "median_px": float(np.median(sd)), "max_px": float(np.max(sd)),
            "center_px": float(sd[len(sd) // 2])}
     ocv = _opencv_calibrate(board, dets, (W, H), lensmodel)
-    return CameraCalibration(model, lensmodel, float(stats["rms_reproj_error__pixels"]), float(r.max()),
-                             len(dets), int(used.sum()), int(stats.get("Noutliers_board", stats.get("Noutliers", 0))),
-                             unc, seconds, ocv)
+    cal = CameraCalibration(model, lensmodel, float(stats["rms_reproj_error__pixels"]), float(r.max()),
+                            len(dets), int(used.sum()), int(stats.get("Noutliers_board", stats.get("Noutliers", 0))),
+                            unc, seconds, ocv)
+    cal.solver_log = log  # filled when the capture closes
+    return cal
 
 
 def load_cameramodel(path):

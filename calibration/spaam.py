@@ -321,15 +321,16 @@ def _eye_system(al: Alignments, screen: VirtualScreen, depth_m):
 def fit_eye(al: Alignments, screen: VirtualScreen, *, loo: bool = True) -> SpaamFit:
     """Eye point only, given the measured screen: each alignment is a line through its screen point
     and its physical point, and the eye lies on all of them. Closed form: a weighted linear least
-    squares in screen pixels (two 3x3 solves: the weights, the depth of each point from the eye, are
-    first taken from the headset origin, then from the first solution)."""
+    squares in screen pixels. Its weights are the depths of the points from the eye: unit weights first,
+    then twice the depths from the previous solution (three small solves)."""
     warns = list(geometry_warnings(al, "eye"))
     if len(al) < MIN_ALIGNMENTS["eye"]:
         raise DegenerateError(f"the eye model needs at least 3 alignments, got {len(al)}")
     n = screen.normal_m
-    E = np.zeros(3)
-    for _ in range(2):
-        depth = (al.X_m - E) @ n
+    E = None
+    for _ in range(3):
+        # weights: each point's depth from the eye; unit weights on the first pass
+        depth = np.ones(len(al)) if E is None else (al.X_m - E) @ n
         if np.any(depth <= 0):
             raise DegenerateError("an aligned point lies behind the eye")
         A, b = _eye_system(al, screen, depth)
