@@ -134,7 +134,8 @@ def load_display(path) -> Display:
 
 def load_calibration(path) -> dict:
     """Read a calibration file (``arcal calibrate spaam --out``): returns a dict with ``display``
-    (:class:`Display` or None), ``centers_m`` ((2, 3) eye positions, left and right), ``nc_m``,
+    (:class:`Display` or None), ``centers_m`` ((2, 3) centres of rotation, left and right: each eye's
+    ``rotation_center_m``, or its ``eye_position_m`` in files without it), ``nc_m``,
     ``alpha_rad`` and the raw JSON."""
     d = read_json(path, kind="calibration", field="--calibration")
     src = str(path)
@@ -142,7 +143,9 @@ def load_calibration(path) -> dict:
     eyes = d.get("eyes")
     if not isinstance(eyes, dict) or not all(e in eyes for e in ("left", "right")):
         raise InputError("needs both eyes (left and right)", source=src, field="eyes")
-    centers = np.stack([_arr(eyes[e], "eye_position_m", (3,), src, f"eyes.{e}.") for e in ("left", "right")])
+    key = "rotation_center_m"
+    centers = np.stack([_arr(eyes[e], key if key in eyes[e] else "eye_position_m", (3,), src, f"eyes.{e}.")
+                        for e in ("left", "right")])
     model = d.get("eye_model", {})
     nc = float(model.get("nc_mm", 7.29)) * 1e-3
     alpha = model.get("alpha_deg", [5.0, 3.0])

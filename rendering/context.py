@@ -69,9 +69,12 @@ class Renderer:
             raise RenderingUnavailable(f"could not create an offscreen {backend} context: {exc}") from None
         self._pyrender = pyrender
 
-    def render(self, scene, camera_node, *, depth: bool = False):
-        """Render ``scene`` through ``camera_node`` (made it the main camera). Returns the RGB image
-        (H, W, 3) uint8, and the metric depth (H, W) float32 too when ``depth``."""
+    def render(self, scene, camera_node, *, depth: bool = False, size_px: tuple[int, int] | None = None):
+        """Render ``scene`` through ``camera_node`` (made the main camera). Returns the RGB image
+        (H, W, 3) uint8, and the metric depth (H, W) float32 too when ``depth``. ``size_px``
+        (width, height) resizes the viewport (EGL framebuffers resize in place)."""
+        if size_px is not None:
+            self._r.viewport_width, self._r.viewport_height = int(size_px[0]), int(size_px[1])
         scene.main_camera_node = camera_node
         color, z = self._r.render(scene, flags=self._pyrender.RenderFlags.FLAT)
         return (color, z) if depth else color
@@ -86,9 +89,10 @@ def _release_all():  # at exit, before the interpreter tears down PyOpenGL
     _RENDERERS.clear()
 
 
-def get_renderer(width_px: int, height_px: int, *, backend: str = "egl") -> Renderer:
-    """The process's renderer of that size (created once, kept: see the module notes)."""
-    key = (int(width_px), int(height_px), backend)
+def get_renderer(width_px: int = 640, height_px: int = 480, *, backend: str = "egl") -> Renderer:
+    """The process's renderer (created once, kept: see the module notes). Pass ``size_px`` to
+    :meth:`Renderer.render` to render at another size."""
+    key = backend
     if key not in _RENDERERS:
         if not _RENDERERS:
             import atexit

@@ -128,7 +128,7 @@ def simulate_station(headset: HeadsetProfile, user: UserProfile, station: Statio
         for i, T in enumerate(poses):
             _progress(f"station: intrinsics image {i + 1}/{len(poses)}", quiet)
             scene.set_pose(board_node, T)
-            img = renderer.render(scene, cam_node)
+            img = renderer.render(scene, cam_node, size_px=(W, H))
             name = f"intrinsics/{i:03d}.png"
             Image.fromarray(img).save(tmp / name)
             manifest["intrinsics"].append({"image": name})
@@ -147,7 +147,7 @@ def simulate_station(headset: HeadsetProfile, user: UserProfile, station: Statio
                 _progress(f"station: display image {k}/{2 * len(station.eyebox_positions_m)}", quiet)
                 pos = eye_point + offset
                 node = dscene.add(cam, pose=pose_gl_from_cv(R_HEAD_CAM_FORWARD, pos))
-                img = renderer.render(dscene, node)
+                img = renderer.render(dscene, node, size_px=(W, H))
                 dscene.remove_node(node)
                 name = f"display/{eye}_{j:02d}.png"
                 Image.fromarray(img).save(tmp / name)

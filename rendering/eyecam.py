@@ -1,0 +1,149 @@
+"""The rendered scorer: pyrender images of what the simulated eye camera sees.
+
+Per eye, three renders, all of regions of interest only:
+
+1. the physical view: the target seen directly by the eye camera at the true N(theta);
+2. the display image: the target as the renderer draws it (its mode's eye point, its model of the
+   screen: Kooima off-axis projection), only over the display pixels the target covers, supersampled
+   ``supersample`` x ``supersample`` and box-filtered down to display pixels;
+3. the overlay: those display pixels shown on the *true* screen, mapped into the eye camera by the
+   exact homography of that plane (OpenCV ``warpPerspective``). Display light adds to the physical
+   view (times the display's transmittance); it cannot darken it.
+
+The dots are then detected with OpenCV (:mod:`targets.detect`) in the physical view and in the
+overlay separately, and scored by :func:`arcal.scoring.metrics_from_pixels`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from arcal.conventions import EYES
+from arcal.display import VirtualScreen
+from arcal.scoring import display_to_camera_homography
+from rendering.cameras import MatrixCamera, gl_projection_from_K
+from rendering.context import get_renderer, pose_gl_from_cv
+from targets.card import CardTarget
+from targets.detect import detect_dots
+
+__all__ = ["CardScene", "RenderedViews", "render_eye_views", "display_roi"]
+
+
+class CardScene:
+    """A card at a pose (headset frame) in a pyrender scene, kept for many renders."""
+
+    def __init__(self, card: CardTarget, T_head_card, *, background=(0.35, 0.35, 0.38)):
+        import pyrender
+
+        self.card = card
+        self.T = np.asarray(T_head_card, float)
+        self.scene = pyrender.Scene(bg_color=[*background, 1.0])
+        self.overlay_scene = pyrender.Scene(bg_color=[0.0, 0.0, 0.0, 1.0])  # the display: no light
+        for mesh, T_part in card.meshes():
+            self.scene.add(mesh, pose=self.T @ T_part)
+        for mesh, T_part in card.meshes():
+            self.overlay_scene.add(mesh, pose=self.T @ T_part)
+
+    def features_m(self) -> np.ndarray:
+        f = self.card.features_m()
+        return f @ self.T[:3, :3].T + self.T[:3, 3]
+
+    def corners_m(self) -> np.ndarray:
+        w, h = self.card.width_m / 2, self.card.height_m / 2
+        c = np.array([[-w, h, 0], [w, h, 0], [-w, -h, 0], [w, -h, 0]])
+        return c @ self.T[:3, :3].T + self.T[:3, 3]
+
+
+def display_roi(screen: VirtualScreen, eye_point_m, corners_m, *, margin_px: int = 4):
+    """Integer display-pixel box ``(x0, y0, w, h)`` covering the target's projection, clipped."""
+    P = screen.projection_3x4(eye_point_m)
+    h = np.c_[corners_m, np.ones(len(corners_m))] @ P.T
+    q = h[:, :2] / h[:, 2:3]
+    x0 = max(int(math.floor(q[:, 0].min())) - margin_px, 0)
+    y0 = max(int(math.floor(q[:, 1].min())) - margin_px, 0)
+    x1 = min(int(math.ceil(q[:, 0].max())) + margin_px, screen.width_px - 1)
+    y1 = min(int(math.ceil(q[:, 1].max())) + margin_px, screen.height_px - 1)
+    if x1 < x0 or y1 < y0:
+        return None
+    return x0, y0, x1 - x0 + 1, y1 - y0 + 1
+
+
+def _sub_screen(screen: VirtualScreen, roi, s: int) -> VirtualScreen:
+    x0, y0, w, h = roi
+    centre = screen.pixel_to_point([x0 + (w - 1) / 2.0, y0 + (h - 1) / 2.0])
+    return VirtualScreen(centre, screen.R_head_screen, w * s, h * s, screen.pitch_m / s)
+
+
+def render_display_roi(card_scene: CardScene, screen: VirtualScreen, eye_point_m, roi, *, supersample: int = 4):
+    """The display pixels (h, w, 3) uint8 the renderer draws over ``roi``, box-filtered from a
+    ``supersample``-times finer off-axis render from ``eye_point_m`` onto ``screen``."""
+    x0, y0, w, h = roi
+    s = int(supersample)
+    sub = _sub_screen(screen, roi, s)
+    P = sub.gl_projection(eye_point_m, znear_m=0.02, zfar_m=50.0)
+    V = sub.gl_view(eye_point_m)
+    cam = MatrixCamera(P, znear_m=0.02, zfar_m=50.0)
+    node = card_scene.overlay_scene.add(cam, pose=np.linalg.inv(V))
+    try:
+        img = get_renderer().render(card_scene.overlay_scene, node, size_px=(w * s, h * s))
+    finally:
+        card_scene.overlay_scene.remove_node(node)
+    img = img.astype(np.float64).reshape(h, s, w, s, 3).mean(axis=(1, 3))
+    return np.clip(np.rint(img), 0, 255).astype(np.uint8)
+
+
+def render_physical(card_scene: CardScene, cam) -> np.ndarray:
+    W, H = cam.size_px
+    pc = MatrixCamera(gl_projection_from_K(cam.K, W, H, znear_m=0.02, zfar_m=50.0), znear_m=0.02, zfar_m=50.0)
+    node = card_scene.scene.add(pc, pose=pose_gl_from_cv(cam.R_head_cam, cam.position_m))
+    try:
+        return get_renderer().render(card_scene.scene, node, size_px=(W, H))
+    finally:
+        card_scene.scene.remove_node(node)
+
+
+@dataclass
+class RenderedViews:
+    physical: list  # per eye (H, W, 3) uint8
+    overlay: list  # per eye: display light in the eye camera (H, W, 3) uint8
+    composite: list  # per eye: transmittance * physical + overlay
+    phys_px: np.ndarray  # (2, n, 2) detected
+    overlay_px: np.ndarray  # (2, n, 2) detected
+    rois: list
+
+
+def render_eye_views(card_scene: CardScene, config, eye_points_m, cams, true_display, *, expected=None,
+                     supersample: int = 4, transmittance: float = 0.6, detect: bool = True) -> RenderedViews:
+    """Render, composite and (``detect``) find the dots for both eyes. ``expected`` is the analytic
+    ``(phys_px, overlay_px)`` used only to put detected dots in the features' order."""
+    import cv2
+
+    phys_imgs, over_imgs, comp, rois = [], [], [], []
+    pp, op = [], []
+    for i, e in enumerate(EYES):
+        cam = cams[i]
+        phys = render_physical(card_scene, cam)
+        roi = display_roi(config.display.screen(e), eye_points_m[i], card_scene.corners_m())
+        W, H = cam.size_px
+        over = np.zeros((H, W, 3), np.uint8)
+        if roi is not None:
+            disp = render_display_roi(card_scene, config.display.screen(e), eye_points_m[i], roi,
+                                      supersample=supersample)
+            Hm = display_to_camera_homography(true_display.screen(e), cam)
+            T = np.array([[1.0, 0, roi[0]], [0, 1.0, roi[1]], [0, 0, 1.0]])
+            over = cv2.warpPerspective(disp, Hm @ T, (W, H), flags=cv2.INTER_LINEAR, borderValue=0)
+        c = np.clip(transmittance * phys.astype(np.float64) + over, 0, 255).astype(np.uint8)
+        phys_imgs.append(phys)
+        over_imgs.append(over)
+        comp.append(c)
+        rois.append(roi)
+        if detect:
+            ex_p = None if expected is None else expected[0][i]
+            ex_o = None if expected is None else expected[1][i]
+            pp.append(detect_dots(phys, expected_px=ex_p, source=f"{e} eye, physical view"))
+            op.append(detect_dots(over, expected_px=ex_o, source=f"{e} eye, overlay"))
+    return RenderedViews(phys_imgs, over_imgs, comp, np.array(pp) if detect else None,
+                         np.array(op) if detect else None, rois)
