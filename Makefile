@@ -4,7 +4,7 @@
 VENV      := .venv
 PYTHON    := $(VENV)/bin/python
 STAMP     := $(VENV)/.arcal-installed
-DEB_PKGS  := libegl1 libegl-mesa0 libgl1-mesa-dri libopengl0 libgl1
+DEB_PKGS  := libegl1 libegl-mesa0 libgl1-mesa-dri libopengl0 libgl1 chromium
 DEB_STAMP := $(VENV)/.deb-checked
 export PYOPENGL_PLATFORM ?= egl
 
@@ -21,7 +21,8 @@ $(STAMP): pyproject.toml packaging/pyfltk-stub/pyproject.toml packaging/opencv-p
 	$(PYTHON) -m pip check
 	@touch $@
 
-# Headless OpenGL (EGL on Mesa). Installed with apt-get only when missing.
+# Headless OpenGL (EGL on Mesa) and Chromium (the report test screenshots report.html). Installed with
+# apt-get only when missing.
 $(DEB_STAMP): | $(STAMP)
 	@missing=$$(for p in $(DEB_PKGS); do dpkg-query -W -f='$${Status}' $$p 2>/dev/null | grep -q 'ok installed' || echo $$p; done); \
 	if [ -n "$$missing" ]; then \
@@ -32,7 +33,7 @@ $(DEB_STAMP): | $(STAMP)
 	@touch $@
 
 demo: env
-	$(VENV)/bin/arcal demo
+	$(VENV)/bin/arcal demo --out arcal-report --force
 
 test: env
 	$(PYTHON) -m pytest -q

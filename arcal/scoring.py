@@ -196,7 +196,8 @@ def metrics_from_pixels(cams, phys_px, overlay_px, fixation_m) -> dict:
     """
     dp = np.array([cams[i].directions(phys_px[i]) for i in range(2)])
     do = np.array([cams[i].directions(overlay_px[i]) for i in range(2)])
-    mis = np.degrees(np.arccos(np.clip((dp * do).sum(-1), -1, 1))) * 60.0
+    # angle between the rays; atan2(|a x b|, a.b) keeps full precision near zero (arccos does not)
+    mis = np.arctan2(np.linalg.norm(np.cross(dp, do), axis=-1), (dp * do).sum(-1)) * RAD_TO_ARCMIN
     az_p, az_o = azimuth(dp), azimuth(do)
     verg_p = (az_p[0] - az_p[1]) * RAD_TO_ARCMIN
     verg_o = (az_o[0] - az_o[1]) * RAD_TO_ARCMIN

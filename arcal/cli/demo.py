@@ -1,48 +1,128 @@
-"""``arcal demo``: the main job on built-in defaults.
-
-Until the calibration station and the scorer land, it shows what the model eye predicts: the
-paper's headline numbers through ``arcal predict``.
-"""
+"""``arcal demo`` (the main job on built-in defaults) and ``arcal score`` (any calibrated headset)."""
 
 from __future__ import annotations
 
-import shlex
+import argparse
+import math
+import time
+
+from arcal.cli.common import emit, flag_length, format_table
+from arcal.errors import InputError
+from arcal.units import parse_angle_rad, parse_length_m
 
 __all__ = ["register"]
 
-EXAMPLES = [
-    "predict eyes --ipd 64mm --fixation=0,0,-0.3m",
-    "predict disparity --fixation=0,0,-0.5m --display-distance 0.7m --render static",
-    "predict disparity --fixation=0,0,-1m --display-distance inf --render rotation-center",
-    "predict threshold --display-distance 0.7m --render static",
-    "predict threshold --display-distance inf --render rotation-center",
-]
+
+def _tracker_flags(p):
+    p.add_argument("--tracker-noise", default="0.3deg", help="eye-tracker gaze noise, 1 sd per axis (default 0.3deg)")
+    p.add_argument("--tracker-latency", default="0ms", help="eye-tracker latency, e.g. 20ms (default 0ms)")
+    p.add_argument("--gaze-speed", default="0deg", help="gaze speed per second while the latency bites (default 0deg)")
+    p.add_argument("--seed", type=int, default=0)
 
 
 def register(sub):
-    p = sub.add_parser("demo", help="run the main job on built-in defaults")
-    p.add_argument("--out", default=None, help="folder for figures (optional)")
-    p.add_argument("--force", action="store_true")
-    p.set_defaults(func=cmd_demo)
+    d = sub.add_parser("demo", help="the station end to end, then the alignment report (built-in defaults)")
+    d.add_argument("--out", default="arcal-report", help="report folder (default arcal-report)")
+    d.add_argument("--headset", default="hololens1")
+    d.add_argument("--user", default="atypical")
+    d.add_argument("--force", action="store_true", help="replace an existing report folder")
+    d.add_argument("--json", action="store_true")
+    _tracker_flags(d)
+    d.set_defaults(func=cmd_demo)
+
+    s = sub.add_parser("score", help="alignment of overlays with physical targets for a calibrated headset")
+    s.add_argument("--calibration", required=True, help="calibration file (arcal calibrate spaam --out)")
+    s.add_argument("--headset", default="hololens1", help="the headset the eye camera looks through (profile)")
+    s.add_argument("--user", default="atypical", help="the user whose eyes the eye camera stands in for (profile)")
+    s.add_argument("--scene", default="card", choices=("card",), help="target scene (default card)")
+    s.add_argument("--depths", default="0.5,1,1.5,2m", help="target depths (default 0.5,1,1.5,2m)")
+    s.add_argument("--modes", default="conventional,fine-tuned,gaze-contingent,calibrated")
+    s.add_argument("--ipd-setting-error", default="0mm", help="error of the device's IPD setting (default 0mm)")
+    s.add_argument("--analytic-only", action="store_true", help="skip rendering: the analytic scorer alone")
+    s.add_argument("--out", required=True, help="report folder")
+    s.add_argument("--force", action="store_true")
+    s.add_argument("--json", action="store_true")
+    _tracker_flags(s)
+    s.set_defaults(func=cmd_score)
+    for p in (d, s):
+        p.add_argument("--debug", action="store_true", help=argparse.SUPPRESS)
+
+
+def _tracker(args):
+    from arcal.modes import TrackerSettings
+
+    try:
+        noise = parse_angle_rad(args.tracker_noise, name="--tracker-noise")
+        speed = parse_angle_rad(args.gaze_speed, name="--gaze-speed")
+    except ValueError as exc:
+        raise InputError(str(exc).split(": ", 1)[-1], field="--tracker-noise" if "noise" in str(exc) else "--gaze-speed") from None
+    lat = str(args.tracker_latency).strip()
+    try:
+        latency = float(lat[:-2]) * 1e-3 if lat.endswith("ms") else float(lat[:-1]) if lat.endswith("s") else None
+    except ValueError:
+        latency = None
+    if latency is None or not (0 <= latency < 1) or not math.isfinite(latency):
+        raise InputError(f"{lat!r} is not a latency (e.g. 20ms, 0.02s; below 1 s)", field="--tracker-latency")
+    if not (0 <= noise < math.radians(10)):
+        raise InputError("must be between 0 and 10 deg", field="--tracker-noise")
+    if not (0 <= speed < math.radians(1000)):
+        raise InputError("must be between 0 and 1000 deg", field="--gaze-speed")
+    return TrackerSettings(noise, latency, speed)
+
+
+def _print_results(report) -> str:
+    rows = [[r["mode"], r["depth_m"], r["misalignment_left_arcmin"], r["misalignment_right_arcmin"],
+             r["disparity_error_arcmin"], r["jnd"], r["depth_error_mm"], r.get("scorer_disagreement_px")]
+            for r in report["results"]]
+    return format_table(rows, ["mode", "depth (m)", "mis. L (arcmin)", "mis. R (arcmin)", "|disparity| (arcmin)",
+                               "JND", "|depth err| (mm)", "scorers differ (px)"])
 
 
 def cmd_demo(args) -> int:
-    from arcal.cli.main import main
+    from arcal.pipeline.demo import run_demo
+    from arcal.profiles import load_headset, load_user
 
-    examples = list(EXAMPLES)
-    if args.out:
-        import os
+    headset, user = load_headset(args.headset), load_user(args.user)
+    t0 = time.perf_counter()
+    report = run_demo(args.out, headset=headset, user=user, seed=args.seed, force=args.force, tracker=_tracker(args))
+    dt = time.perf_counter() - t0
+    st = report["station"]
+    text = (f"station: display distance {st['display_distance_m']:.4f} m (true {st['display_distance_true_m'][0]:.4f} / "
+            f"{st['display_distance_true_m'][1]:.4f}), IPD {st['ipd_mm']:.2f} mm (true {st['ipd_true_mm']:.2f}), "
+            f"SPAAM model {st['spaam_models']['left']}\n" + _print_results(report) +
+            f"\n{report['summary']}\nwrote {args.out}/report.html, report.json, calibration.json in {dt:.1f} s")
+    return emit({"out": args.out, "seconds": dt, **report}, args, text)
 
-        os.makedirs(args.out, exist_ok=True)
-        force = " --force" if args.force else ""
-        examples += [
-            f"predict map --display-distance inf --render rotation-center --out {os.path.join(args.out, 'map.png')}{force}",
-            f"predict horopter --out {os.path.join(args.out, 'horopter.png')}{force}",
-        ]
-    for ex in examples:
-        print(f"$ arcal {ex}")
-        rc = main(shlex.split(ex))
-        print()
-        if rc:
-            return rc
-    return 0
+
+def cmd_score(args) -> int:
+    from arcal.pipeline.demo import run_score
+    from arcal.profiles import load_headset, load_user
+
+    headset, user = load_headset(args.headset), load_user(args.user)
+    try:
+        parts = [p.strip() for p in args.depths.split(",")]
+        unit = "".join(c for c in parts[-1] if c.isalpha())
+        depths = [parse_length_m(p if any(c.isalpha() for c in p) else p + unit, name="--depths") for p in parts]
+    except ValueError as exc:
+        raise InputError(str(exc).split(": ", 1)[-1], field="--depths") from None
+    if any(not (0.1 <= d <= 20) for d in depths):
+        raise InputError("depths must lie between 0.1 m and 20 m", field="--depths")
+    modes = [m.strip() for m in args.modes.split(",") if m.strip()]
+    from arcal.scoring import SCORE_MODES
+
+    bad = [m for m in modes if m not in SCORE_MODES]
+    if bad or not modes:
+        raise InputError(f"unknown mode {bad[0] if bad else ''!r}; choose from {', '.join(SCORE_MODES)}", field="--modes")
+    err = flag_length("--ipd-setting-error")(args.ipd_setting_error)
+    if abs(err) > 0.01:
+        raise InputError(f"{err * 1e3:g} mm is implausible (at most 10 mm)", field="--ipd-setting-error")
+    t0 = time.perf_counter()
+    report = run_score(args.out, calibration_path=args.calibration, headset=headset, user=user, modes=modes,
+                       depths_m=depths, tracker=_tracker(args), ipd_setting_m=user.ipd_setting_m + err, seed=args.seed,
+                       rendered=not args.analytic_only, force=args.force)
+    dt = time.perf_counter() - t0
+    text = _print_results(report) + f"\n{report['summary']}\nwrote {args.out}/report.html, report.json in {dt:.1f} s"
+    return emit({"out": args.out, "seconds": dt, **report}, args, text)
+
+
+

@@ -1,0 +1,152 @@
+"""``arcal demo`` and ``arcal score``: the station end to end, then the evaluation report.
+
+demo: simulate the station captures (pyrender) -> calibrate the camera (mrcal) -> measure the
+display -> SPAAM on the simulated user's alignments -> render the card at each depth in every mode,
+score -> report folder. score: the same evaluation for a given calibration file.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from pathlib import Path
+
+from arcal.calfile import display_to_dict, load_calibration, provenance
+from arcal.conventions import EYES
+from arcal.errors import DegenerateError, InputError
+from arcal.io import atomic_output_dir, to_jsonable
+from arcal.modes import TrackerSettings, build_render_configs
+from arcal.pipeline.evaluate import evaluate
+from arcal.pipeline.report import write_report
+from arcal.progress import progress, progress_done
+from arcal.profiles import HeadsetProfile, UserProfile, load_station
+
+__all__ = ["run_demo", "run_score", "DEFAULT_DEPTHS_M", "DEFAULT_MODES"]
+
+DEFAULT_DEPTHS_M = (0.5, 1.0, 1.5, 2.0)
+DEFAULT_MODES = ("conventional", "fine-tuned", "gaze-contingent", "calibrated")
+
+
+def _setup_dict(headset: HeadsetProfile, user: UserProfile, ipd_setting_m: float, tracker: TrackerSettings) -> dict:
+    td = headset.true_display()
+    return {
+        "headset": headset.name, "user": user.name,
+        "user_ipd_mm": user.ipd_m * 1e3, "user_nc_mm": user.model.nc_m * 1e3,
+        "user_alpha_deg": [math.degrees(user.model.alpha_nasal_rad), math.degrees(user.model.alpha_inferior_rad)],
+        "device_ipd_setting_mm": ipd_setting_m * 1e3,
+        "datasheet_display_distance_m": headset.distance_m,
+        "true_display_distance_m": [float(td.screen(e).distance_from([0, 0, 0])) for e in EYES],
+        "tracker_noise_deg": math.degrees(tracker.noise_rad), "tracker_latency_ms": tracker.latency_s * 1e3,
+        "scene": "card (8 cm tall, 4 dots)",
+    }
+
+
+def _score_into(folder: Path, *, headset, user, calibration, modes, depths_m, tracker, ipd_setting_m, seed,
+                rendered, timings, extra=None, quiet=False):
+    t0 = time.perf_counter()
+    configs = build_render_configs(modes, nominal=headset.nominal_display(), true_viewer=user.viewer(),
+                                   true_display=headset.true_display(), ipd_setting_m=ipd_setting_m,
+                                   calibration=calibration, tracker=tracker)
+    timings["render_configs"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    ev = evaluate(configs, true_viewer=user.viewer(), true_display=headset.true_display(), depths_m=depths_m,
+                  seed=seed, rendered=rendered, quiet=quiet)
+    timings["scoring"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    setup = _setup_dict(headset, user, ipd_setting_m, tracker)
+    report = write_report(folder, ev, setup=setup, timings_s=timings, mode_notes={m: list(c.notes) for m, c in configs.items()},
+                          extra=extra)
+    report["timings_s"]["report"] = time.perf_counter() - t0
+    (folder / "report.json").write_text(json.dumps(to_jsonable(report), indent=1, allow_nan=False) + "\n")
+    return report
+
+
+def run_demo(out, *, headset: HeadsetProfile, user: UserProfile, station: str = "default", seed: int = 0,
+             force: bool = False, tracker: TrackerSettings = TrackerSettings(), quiet: bool = False) -> dict:
+    """The main job on built-in defaults; writes the report folder ``out`` atomically."""
+    from arcal.eye import EyeModel
+    from calibration.alignments import read_alignments_csv
+    from calibration.camera import calibrate_camera
+    from calibration.capture import load_capture, read_image
+    from calibration.display import measure_display
+    from calibration.spaam import fit_auto, ipd_from_fits, rotation_center_estimate
+    from rendering.station import simulate_station
+    from targets.charuco import detect_charuco
+
+    st = load_station(station)
+    timings = {}
+    with atomic_output_dir(out, force=force) as tmp:
+        t0 = time.perf_counter()
+        truth = simulate_station(headset, user, st, tmp / "capture", seed=seed, quiet=quiet)
+        timings["station_simulate"] = time.perf_counter() - t0
+
+        t0 = time.perf_counter()
+        cap = load_capture(tmp / "capture")
+        dets = []
+        for i, p in enumerate(cap.intrinsics_images):
+            progress(f"camera: corners {i + 1}/{len(cap.intrinsics_images)}", quiet=quiet)
+            dets.append(detect_charuco(read_image(p), cap.intrinsics_board, source=str(p)))
+        progress("camera: mrcal", quiet=quiet)
+        cam = calibrate_camera(dets, cap.intrinsics_board, cap.camera_size_px)
+        (tmp / "station.cameramodel").write_text(cam.cameramodel_text())
+        timings["camera_intrinsics"] = time.perf_counter() - t0
+
+        t0 = time.perf_counter()
+        meas = measure_display(cap, cam.model, progress=lambda m: progress(m, quiet=quiet))
+        disp = {"arcal": "display", "version": 1, **meas.as_dict(),
+                **provenance(captures=tmp / "capture", camera=tmp / "station.cameramodel")}
+        (tmp / "display.json").write_text(json.dumps(to_jsonable(disp), indent=1) + "\n")
+        timings["display_measurement"] = time.perf_counter() - t0
+
+        t0 = time.perf_counter()
+        progress("spaam: fitting", quiet=quiet)
+        sets = read_alignments_csv(cap.alignments)
+        model = EyeModel()
+        eyes, fits, reasons = {}, {}, {}
+        for e in EYES:
+            fit, _, why = fit_auto(sets[e], screen=meas.display.screen(e), eye=e, model=model)
+            fits[e] = fit
+            reasons[e] = why
+            eyes[e] = {**fit.as_dict(), "rotation_center_m": rotation_center_estimate(fit, model, e)}
+        cal = {"arcal": "calibration", "version": 1, "model": sorted({f.model for f in fits.values()}),
+               "eyes": eyes, "reasons": reasons, "ipd_mm": ipd_from_fits(fits, model) * 1e3,
+               "display": display_to_dict(meas.display), "eye_model": {"nc_mm": model.nc_m * 1e3, "alpha_deg": [5.0, 3.0]},
+               **provenance(alignments=cap.alignments, display=tmp / "display.json")}
+        (tmp / "calibration.json").write_text(json.dumps(to_jsonable(cal), indent=1) + "\n")
+        timings["spaam"] = time.perf_counter() - t0
+        progress_done(quiet=quiet)
+
+        calibration = load_calibration(tmp / "calibration.json")
+        station_summary = {
+            "display_distance_m": meas.distance_m, "display_distance_sd_m": meas.distance_sd_m,
+            "display_distance_true_m": [truth["display"][e]["distance_m"] for e in EYES],
+            "camera_rms_px": cam.rms_px, "camera_opencv_rms_px": cam.opencv["rms_px"],
+            "spaam_models": {e: fits[e].model for e in EYES}, "ipd_mm": cal["ipd_mm"], "ipd_true_mm": user.ipd_m * 1e3,
+            "rotation_centers_m": [eyes[e]["rotation_center_m"] for e in EYES],
+            "rotation_centers_true_m": truth["user"]["rotation_centers_m"],
+        }
+        report = _score_into(tmp, headset=headset, user=user, calibration=calibration, modes=DEFAULT_MODES,
+                             depths_m=DEFAULT_DEPTHS_M, tracker=tracker, ipd_setting_m=user.ipd_setting_m, seed=seed,
+                             rendered=True, timings=timings, extra={"station": station_summary}, quiet=quiet)
+    return report
+
+
+def run_score(out, *, calibration_path, headset: HeadsetProfile, user: UserProfile, modes, depths_m,
+              tracker: TrackerSettings, ipd_setting_m: float, seed: int = 0, rendered: bool = True,
+              force: bool = False, quiet: bool = False) -> dict:
+    calibration = load_calibration(calibration_path)
+    if "calibrated" in modes and calibration["display"] is None:
+        raise InputError("has no measured display, which the calibrated mode needs (run calibrate spaam with "
+                         "--display)", source=str(calibration_path), field="display")
+    timings = {}
+    with atomic_output_dir(out, force=force) as tmp:
+        try:
+            report = _score_into(tmp, headset=headset, user=user, calibration=calibration, modes=modes,
+                                 depths_m=depths_m, tracker=tracker, ipd_setting_m=ipd_setting_m, seed=seed,
+                                 rendered=rendered, timings=timings,
+                                 extra={"calibration": provenance(calibration=calibration_path)}, quiet=quiet)
+        except DegenerateError as exc:
+            raise InputError(str(exc), source=str(calibration_path)) from None
+        (tmp / "calibration.json").write_bytes(Path(calibration_path).read_bytes())
+    return report

@@ -1,0 +1,1 @@
+"""Reports: self-contained HTML with plots and pictures, and JSON."""
