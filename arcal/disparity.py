@@ -36,6 +36,7 @@ __all__ = [
     "disparity_map",
     "DisparityMap",
     "vieth_muller_circle",
+    "vergence_error_fast_arcmin",
 ]
 
 RAD_TO_ARCMIN = 180.0 * 60.0 / math.pi
@@ -204,12 +205,77 @@ def disparity_map(
     e = np.radians(ecc)[None, :]
     r = dist[:, None]
     P = np.stack(np.broadcast_arrays(r * np.sin(e), 0.0 * r * e, -r * np.cos(e)), -1)
-    err = vergence_error_arcmin(
-        viewer, P, mode, screen_distance_m=screen_distance_m, calibration_distance_m=calibration_distance_m
-    )
-    gaze, _ = viewer.gaze(P)
-    th = np.degrees(np.abs(gaze[..., 0])).max(-1)
+    err = vergence_error_fast_arcmin(viewer, P, mode, screen_distance_m=screen_distance_m,
+                                     calibration_distance_m=calibration_distance_m)
+    th = _max_abs_theta_h_deg(viewer, P)
     return DisparityMap(ecc, dist, err, np.abs(err) / FIXATION_THRESHOLD_ARCMIN, th)
+
+
+def _max_abs_theta_h_deg(viewer: StereoViewer, P):
+    """The larger horizontal eye rotation of the two eyes (degrees), without the full gaze solve:
+    theta_h's tangent is the x-z rotation from (qz, qx) to (vz, vx) (see eye.solve_gaze)."""
+    out = None
+    for i, e in enumerate(EYES):
+        m = viewer.models[i]
+        n0x, n0y, _ = m.offset_straight_m(e)
+        q = P - viewer.centers_m[i]
+        qx, qy, qz = q[..., 0], q[..., 1], q[..., 2]
+        hxz2 = qx * qx + qz * qz
+        qq = hxz2 + qy * qy
+        sq = np.sqrt(qq - n0x * n0x - n0y * n0y)
+        h = np.sqrt(np.maximum(hxz2 - n0x * n0x, 0.0))
+        rv2 = qq - n0x * n0x
+        cv, sv = (n0y * qy + sq * h) / rv2, (n0y * h - sq * qy) / rv2
+        vz = -sv * n0y - sq * cv
+        th = np.abs(np.arctan2(n0x * qz - vz * qx, vz * qz + n0x * qx))
+        out = th if out is None else np.maximum(out, th)
+    return np.degrees(out)
+
+
+def vergence_error_fast_arcmin(viewer: StereoViewer, fixation_m, mode: str, *, screen_distance_m: float,
+                               calibration_distance_m: float = DEFAULT_CALIBRATION_DISTANCE_M, threads: int = 2):
+    """:func:`vergence_error_arcmin` for content at the fixation on the plane ``z = -d``, for large
+    batches: no trigonometric gaze solve (:func:`arcal.eye.no_parallax_for_fixation`), two
+    ``arctan2`` per point, split over ``threads`` (numpy releases the GIL). Same result to ~1e-12."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    from arcal.eye import no_parallax_for_fixation
+
+    P = np.asarray(fixation_m, float)
+    true_v = viewer if all(m.gaze_axis == "visual" for m in viewer.models) else viewer.with_gaze_axis("visual")
+    d = float(screen_distance_m)
+    if mode in ("rotation-center", "static", "fine-tuned"):
+        E_const = viewer.eye_points_m(mode, screen_distance_m=d, calibration_distance_m=calibration_distance_m)
+    elif mode in ("gaze-contingent", "optical-axis"):
+        E_const = None
+        render_v = true_v if mode == "gaze-contingent" else viewer.with_gaze_axis("optical")
+    else:
+        raise ArcalValueError(f"unknown rendering mode {mode!r}")
+
+    def chunk(Pc):
+        err = np.zeros(Pc.shape[:-1])
+        for i, eye in enumerate(EYES):
+            N = no_parallax_for_fixation(true_v.centers_m[i], Pc, true_v.models[i], eye)
+            E = E_const[i] if E_const is not None else no_parallax_for_fixation(
+                render_v.centers_m[i], Pc, render_v.models[i], eye)
+            b = Pc - N
+            if math.isinf(d):
+                a = Pc - E
+            else:
+                w = Pc - E
+                t = (-d - E[..., 2]) / w[..., 2]
+                a = E + t[..., None] * w - N
+            ang = np.arctan2(a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2], a[..., 0] * b[..., 0] + a[..., 2] * b[..., 2])
+            err += ang if i == 0 else -ang
+        return err * RAD_TO_ARCMIN
+
+    flat = P.reshape(-1, 3)
+    if threads <= 1 or len(flat) < 20000:
+        return chunk(flat).reshape(P.shape[:-1])
+    parts = np.array_split(flat, threads)
+    with ThreadPoolExecutor(threads) as ex:
+        res = list(ex.map(chunk, parts))
+    return np.concatenate(res).reshape(P.shape[:-1])
 
 
 def vieth_muller_circle(a_m, b_m, p_m):

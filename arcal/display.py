@@ -134,7 +134,10 @@ class VirtualScreen:
         """
         E = np.asarray(eye_m, float).reshape(3)
         R = self.R_head_screen.T
-        return self.intrinsics(E) @ np.hstack([R, (-R @ E)[:, None]])
+        Rt = np.empty((3, 4))
+        Rt[:, :3] = R
+        Rt[:, 3] = -R @ E
+        return self.intrinsics(E) @ Rt
 
     def gl_view(self, eye_m) -> np.ndarray:
         """OpenGL view matrix (4, 4): headset -> GL eye space (x right, y up, looking down -z).

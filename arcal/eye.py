@@ -25,6 +25,7 @@ Every function takes vectors on the last axis and broadcasts leading dimensions.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -48,6 +49,7 @@ __all__ = [
     "no_parallax_point",
     "rotation_center_for_ipd",
     "gaze_axis_residual_m",
+    "no_parallax_for_fixation",
 ]
 
 GAZE_AXES = ("visual", "optical")
@@ -91,12 +93,20 @@ class EyeModel:
         return (-self.alpha_inferior_rad, eye_sign(eye) * self.alpha_nasal_rad, 0.0)
 
     def offset_straight_m(self, eye: str) -> np.ndarray:
-        """``N - C`` at straight-ahead gaze, ``R(-alpha) @ (0, 0, -nc)``: (3,) metres, headset frame.
+        """``N - C`` at straight-ahead gaze, ``R(-alpha) @ (0, 0, -nc)``: (3,) metres, headset frame
+        (read-only; cached, it is on every hot path).
 
         For the default eye: right (+0.6345, +0.3815, -7.2523) mm, left with x negated.
         """
-        ax, ay, az = self.alpha_euler_rad(eye)
-        return euler(-ax, -ay, -az) @ np.array([0.0, 0.0, -self.nc_m])
+        return _offset_straight(self.alpha_euler_rad(eye), self.nc_m)
+
+
+@functools.lru_cache(maxsize=256)
+def _offset_straight(alpha_euler: tuple, nc_m: float) -> np.ndarray:
+    ax, ay, az = alpha_euler
+    v = euler(-ax, -ay, -az) @ np.array([0.0, 0.0, -nc_m])
+    v.flags.writeable = False
+    return v
 
 
 def rotation_center_for_ipd(ipd_m: float, eye: str, model: EyeModel) -> np.ndarray:
@@ -164,6 +174,33 @@ def solve_gaze(center_m, fixation_m, model: EyeModel, eye: str):
     theta_h = np.arctan2(vx * qz - vz * qx, vz * qz + vx * qx)
     N = C + apply_gaze_rotation(theta_h, theta_v, n0)
     return theta_h, theta_v, N
+
+
+def no_parallax_for_fixation(center_m, fixation_m, model: EyeModel, eye: str) -> np.ndarray:
+    """N for the gaze that fixates ``fixation_m``: :func:`solve_gaze` without forming the angles.
+
+    The cosines and sines of theta_v and theta_h follow from the same closed form as
+    ``cos(phi + psi)`` and a normalised 2D rotation, so no trigonometric function is evaluated
+    (the hot path of the disparity map). ``(..., 3)`` -> ``(..., 3)`` metres. No checks: callers
+    validate (``|P - C| > nc``).
+    """
+    C = np.asarray(center_m, float)
+    P = np.asarray(fixation_m, float)
+    n0x, n0y, n0z = model.offset_straight_m(eye)
+    qx, qy, qz = P[..., 0] - C[..., 0], P[..., 1] - C[..., 1], P[..., 2] - C[..., 2]
+    hxz2 = qx * qx + qz * qz
+    qq = hxz2 + qy * qy
+    s = np.sqrt(qq - n0x * n0x - n0y * n0y)
+    h = np.sqrt(np.maximum(hxz2 - n0x * n0x, 0.0))
+    rv2 = qq - n0x * n0x  # = n0y^2 + s^2 = h^2 + qy^2
+    cv = (n0y * qy + s * h) / rv2
+    sv = (n0y * h - s * qy) / rv2
+    vz = -sv * n0y - s * cv
+    ch = (vz * qz + n0x * qx) / hxz2
+    sh = (n0x * qz - vz * qx) / hxz2
+    y1 = cv * n0y + sv * n0z
+    z1 = -sv * n0y + cv * n0z
+    return np.stack([C[..., 0] + ch * n0x - sh * z1, C[..., 1] + y1, C[..., 2] + sh * n0x + ch * z1], -1)
 
 
 def gaze_axis_residual_m(no_parallax_m, theta_h, theta_v, fixation_m) -> np.ndarray:

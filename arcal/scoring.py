@@ -102,11 +102,14 @@ class EyeCamera:
         return q[..., :2] / q[..., 2:3]
 
     def directions(self, q_px) -> np.ndarray:
-        """Unit rays (headset frame) through pixels (..., 2)."""
+        """Unit rays (headset frame) through pixels (..., 2) (K has no skew)."""
         q = np.asarray(q_px, float)
-        v = np.concatenate([q, np.ones(q.shape[:-1] + (1,))], -1) @ np.linalg.inv(self.K).T
-        d = v @ self.R_head_cam.T
-        return d / np.linalg.norm(d, axis=-1, keepdims=True)
+        K = self.K
+        x = (q[..., 0] - K[0, 2]) / K[0, 0]
+        y = (q[..., 1] - K[1, 2]) / K[1, 1]
+        R = self.R_head_cam
+        d = x[..., None] * R[:, 0] + y[..., None] * R[:, 1] + R[:, 2]
+        return d / np.sqrt((d * d).sum(-1))[..., None]
 
     @property
     def arcmin_per_px(self) -> float:
@@ -114,12 +117,15 @@ class EyeCamera:
 
 
 def _look_rotation(direction) -> np.ndarray:
-    z = np.asarray(direction, float)
-    z = z / np.linalg.norm(z)
-    x = np.cross(z, [0.0, 1.0, 0.0])
-    x /= np.linalg.norm(x)
-    y = np.cross(z, x)
-    return np.column_stack([x, y, z])
+    """OpenCV camera axes (columns) looking along ``direction``: x = z cross up, y = z cross x."""
+    zx, zy, zz = (float(c) for c in direction)
+    n = math.sqrt(zx * zx + zy * zy + zz * zz)
+    zx, zy, zz = zx / n, zy / n, zz / n
+    xx, xz = -zz, zx  # z cross (0, 1, 0) = (-zz, 0, zx)
+    m = math.sqrt(xx * xx + xz * xz)
+    xx, xz = xx / m, xz / m
+    yx, yy, yz = zy * xz, zz * xx - zx * xz, -zy * xx  # z cross x
+    return np.array([[xx, yx, zx], [0.0, yy, zy], [xz, yz, zz]])
 
 
 def eye_cameras(true_viewer: StereoViewer, fixation_m, true_display: Display, *, target_radius_m: float,
@@ -151,6 +157,12 @@ def display_to_camera_homography(screen: VirtualScreen, cam: EyeCamera) -> np.nd
     return cam.K @ cam.R_head_cam.T @ M
 
 
+def _hom(X):
+    out = np.ones((X.shape[0], X.shape[1] + 1))
+    out[:, :-1] = X
+    return out
+
+
 def analytic_pixels(config: RenderConfig, eye_points_m, cams, true_display: Display, features_m):
     """Where each feature lands, per eye: physical (eye-camera px), displayed (display px of the
     renderer's screen) and displayed as the eye camera sees it through the true screen (camera px).
@@ -158,21 +170,23 @@ def analytic_pixels(config: RenderConfig, eye_points_m, cams, true_display: Disp
     Returns ``phys_px (2, n, 2)``, ``display_px (2, n, 2)``, ``overlay_px (2, n, 2)``. A feature
     that falls off the display is NaN.
     """
-    X = np.asarray(features_m, float)
-    phys, disp, over = [], [], []
+    Xh = _hom(np.asarray(features_m, float))
+    n = len(Xh)
+    phys = np.empty((2, n, 2))
+    disp = np.empty((2, n, 2))
+    over = np.empty((2, n, 2))
     for i, (e, cam) in enumerate(zip(EYES, cams)):
-        phys.append(cam.project(X))
-        P = config.display.screen(e).projection_3x4(eye_points_m[i])
-        h = np.c_[X, np.ones(len(X))] @ P.T
+        phys[i] = cam.project(Xh[:, :3])
+        h = Xh @ config.display.screen(e).projection_3x4(eye_points_m[i]).T
         q = h[:, :2] / h[:, 2:3]
         scr = true_display.screen(e)
         off = (q[:, 0] < -0.5) | (q[:, 0] > scr.width_px - 0.5) | (q[:, 1] < -0.5) | (q[:, 1] > scr.height_px - 0.5)
-        q = np.where(off[:, None], np.nan, q)
-        disp.append(q)
-        H = display_to_camera_homography(scr, cam)
-        g = np.c_[q, np.ones(len(q))] @ H.T
-        over.append(g[:, :2] / g[:, 2:3])
-    return np.array(phys), np.array(disp), np.array(over)
+        if off.any():
+            q[off] = np.nan
+        disp[i] = q
+        g = _hom(q) @ display_to_camera_homography(scr, cam).T
+        over[i] = g[:, :2] / g[:, 2:3]
+    return phys, disp, over
 
 
 def _triangulate(o1, d1, o2, d2):
@@ -194,21 +208,27 @@ def metrics_from_pixels(cams, phys_px, overlay_px, fixation_m) -> dict:
     ``disparity_error_arcmin``, ``jnd``, ``depth_error_mm``, and the (2, n, 2) angular offsets
     ``offset_arcmin`` (overlay minus physical, camera x and y) of each eye.
     """
-    dp = np.array([cams[i].directions(phys_px[i]) for i in range(2)])
-    do = np.array([cams[i].directions(overlay_px[i]) for i in range(2)])
+    phys_px = np.asarray(phys_px, float)
+    overlay_px = np.asarray(overlay_px, float)
+    n = phys_px.shape[1]
+    # rays of both pixel sets at once, per eye: (2, 2n, 3) -> physical [:, :n], displayed [:, n:]
+    d = np.array([cams[i].directions(np.concatenate([phys_px[i], overlay_px[i]])) for i in range(2)])
+    dp, do = d[:, :n], d[:, n:]
     # angle between the rays; atan2(|a x b|, a.b) keeps full precision near zero (arccos does not)
-    mis = np.arctan2(np.linalg.norm(np.cross(dp, do), axis=-1), (dp * do).sum(-1)) * RAD_TO_ARCMIN
-    az_p, az_o = azimuth(dp), azimuth(do)
-    verg_p = (az_p[0] - az_p[1]) * RAD_TO_ARCMIN
-    verg_o = (az_o[0] - az_o[1]) * RAD_TO_ARCMIN
+    cx = dp[..., 1] * do[..., 2] - dp[..., 2] * do[..., 1]
+    cy = dp[..., 2] * do[..., 0] - dp[..., 0] * do[..., 2]
+    cz = dp[..., 0] * do[..., 1] - dp[..., 1] * do[..., 0]
+    mis = np.arctan2(np.sqrt(cx * cx + cy * cy + cz * cz), (dp * do).sum(-1)) * RAD_TO_ARCMIN
+    az = np.arctan2(d[..., 0], -d[..., 2])  # azimuths (2, 2n)
+    verg = (az[0] - az[1]) * RAD_TO_ARCMIN
+    verg_p, verg_o = verg[:n], verg[n:]
     N = np.array([c.position_m for c in cams])
     P = np.asarray(fixation_m, float)
     vfix = (azimuth(P - N[0]) - azimuth(P - N[1])) * RAD_TO_ARCMIN
     ped_p, ped_o = verg_p - vfix, verg_o - vfix
-    Xp = _triangulate(N[0], dp[0], N[1], dp[1])
-    Xo = _triangulate(N[0], do[0], N[1], do[1])
-    offsets = np.array([(np.asarray(overlay_px[i]) - np.asarray(phys_px[i])) * cams[i].arcmin_per_px
-                        for i in range(2)])
+    X = _triangulate(N[0], d[0], N[1], d[1])
+    Xp, Xo = X[:n], X[n:]
+    offsets = (overlay_px - phys_px) * np.array([c.arcmin_per_px for c in cams])[:, None, None]
     return {
         "misalignment_left_arcmin": mis[0],
         "misalignment_right_arcmin": mis[1],

@@ -49,6 +49,8 @@ __all__ = [
     "fit_model",
     "fit_auto",
     "geometry_warnings",
+    "refine_projection",
+    "eye_point_linear",
     "rotation_center_estimate",
     "ipd_from_fits",
     "reprojection_rms_px",
@@ -154,29 +156,94 @@ def _normaliser(x):
 
 
 def dlt(q_px, X_m):
-    """Hartley-normalised DLT. Returns ``(P, condition_number)``; P (3, 4) with points in front
-    (positive depth). The condition number is sigma_1 / sigma_11 of the normalised design matrix."""
+    """Hartley-normalised DLT. Returns ``(P, condition_number)``; P (3, 4), unit Frobenius norm,
+    with points in front (positive depth). The condition number is sigma_1 / sigma_11 of the
+    normalised design matrix (from the eigenvalues of A^T A, 12 x 12)."""
     q = np.asarray(q_px, float)
     X = np.asarray(X_m, float)
     n = len(q)
     if n < 6:
         raise DegenerateError(f"the full model needs at least 6 alignments, got {n}")
-    T2, T3 = _normaliser(q), _normaliser(X)
-    qn = (T2 @ np.c_[q, np.ones(n)].T).T
-    Xn = (T3 @ np.c_[X, np.ones(n)].T).T
+    cq, cX = q.sum(0) / n, X.sum(0) / n
+    dq, dX = q - cq, X - cX
+    sq = math.sqrt(2.0) * n / max(float(np.sqrt(np.einsum("ij,ij->i", dq, dq)).sum()), 1e-300)
+    sX = math.sqrt(3.0) * n / max(float(np.sqrt(np.einsum("ij,ij->i", dX, dX)).sum()), 1e-300)
+    qn = dq * sq
+    Xn = np.empty((n, 4))
+    Xn[:, :3] = dX * sX
+    Xn[:, 3] = 1.0
     A = np.zeros((2 * n, 12))
     A[0::2, 0:4] = Xn
     A[0::2, 8:12] = -qn[:, :1] * Xn
     A[1::2, 4:8] = Xn
     A[1::2, 8:12] = -qn[:, 1:2] * Xn
-    _, s, Vt = np.linalg.svd(A, full_matrices=False)
-    cond = float(s[0] / s[10]) if s[10] > 0 else math.inf
-    Pn = Vt[-1].reshape(3, 4)
-    P = np.linalg.inv(T2) @ Pn @ T3
-    w = P[2] @ np.c_[X, np.ones(n)].T
-    if np.sum(np.sign(w)) < 0:
+    w, V = np.linalg.eigh(A.T @ A)
+    cond = float(math.sqrt(w[-1] / w[1])) if w[1] > 0 else math.inf
+    Pn = V[:, 0].reshape(3, 4)
+    T2inv = np.array([[1 / sq, 0, cq[0]], [0, 1 / sq, cq[1]], [0, 0, 1.0]])
+    T3 = np.eye(4)
+    T3[:3, :3] *= sX
+    T3[:3, 3] = -sX * cX
+    P = T2inv @ Pn @ T3
+    if (X @ P[2, :3] + P[2, 3]).sum() < 0:
         P = -P
     return P / np.linalg.norm(P), cond
+
+
+def refine_projection(P0, q_px, X_m, *, iterations: int = 20):
+    """Levenberg-Marquardt on the reprojection error over the 12 entries of P (the scale gauge is
+    fixed by renormalising; the damping takes care of its null direction), analytic Jacobian.
+    Returns the refined P (unit norm, points in front)."""
+    q = np.asarray(q_px, float)
+    X = np.asarray(X_m, float)
+    n = len(q)
+    Xh = np.empty((n, 4))
+    Xh[:, :3] = X
+    Xh[:, 3] = 1.0
+    P = np.asarray(P0, float) / np.linalg.norm(P0)
+
+    def resid_jac(P):
+        h = Xh @ P.T
+        w = h[:, 2]
+        u, v = h[:, 0] / w, h[:, 1] / w
+        r = np.empty(2 * n)
+        r[0::2], r[1::2] = u - q[:, 0], v - q[:, 1]
+        J = np.zeros((2 * n, 12))
+        Xw = Xh / w[:, None]
+        J[0::2, 0:4] = Xw
+        J[0::2, 8:12] = -u[:, None] * Xw
+        J[1::2, 4:8] = Xw
+        J[1::2, 8:12] = -v[:, None] * Xw
+        return r, J
+
+    r, J = resid_jac(P)
+    cost = r @ r
+    lam = 1e-3
+    for _ in range(iterations):
+        JtJ = J.T @ J
+        g = J.T @ r
+        D = np.diag(np.diag(JtJ))
+        improved = False
+        while lam < 1e12:
+            try:
+                delta = np.linalg.solve(JtJ + lam * D + 1e-12 * np.trace(JtJ) * np.eye(12), -g)
+            except np.linalg.LinAlgError:
+                lam *= 10
+                continue
+            Pn = P + delta.reshape(3, 4)
+            Pn /= np.linalg.norm(Pn)
+            rn, Jn = resid_jac(Pn)
+            cn = rn @ rn
+            if cn < cost:
+                rel = (cost - cn) / max(cost, 1e-300)
+                P, r, J, cost = Pn, rn, Jn, cn
+                lam = max(lam / 10, 1e-12)
+                improved = True
+                break
+            lam *= 10
+        if not improved or rel < 1e-14:
+            break
+    return P
 
 
 def decompose_projection(P):
@@ -227,16 +294,26 @@ def _full_unpack(p):
     return K, Rotation.from_rotvec(p[5:8]).as_matrix(), p[8:11]
 
 
-def _refine_full(P0, q, X):
-    K0, R0, C0 = decompose_projection(P0)
-    p0 = _full_params(K0, R0, C0)
+def _centre_sd(K, R, C, al: Alignments):
+    """1-sd of the centre of projection from the numerical Jacobian of the reprojection residuals in
+    (fx, fy, skew, cx, cy, rotation vector, C), scaled by the residual variance."""
+    p0 = _full_params(K, R, C)
 
     def resid(p):
-        K, R, C = _full_unpack(p)
-        return (_project(_compose(K, R, C), X) - q).ravel()
+        Kp, Rp, Cp = _full_unpack(p)
+        return (_project(_compose(Kp, Rp, Cp), al.X_m) - al.q_px).ravel()
 
-    sol = least_squares(resid, p0, method="lm", x_scale="jac", xtol=1e-12, ftol=1e-12)
-    return sol
+    r0 = resid(p0)
+    steps = np.r_[np.abs(p0[:5]) * 1e-7 + 1e-6, np.full(3, 1e-7), np.full(3, 1e-8)]
+    J = np.column_stack([(resid(p0 + e) - resid(p0 - e)) / (2 * e.max()) for e in np.diag(steps)])
+    dof = len(r0) - 11
+    if dof <= 0:
+        return None
+    try:
+        cov = float(r0 @ r0) / dof * np.linalg.inv(J.T @ J)
+    except np.linalg.LinAlgError:
+        return None
+    return np.sqrt(np.clip(np.diag(cov)[8:11], 0, None))
 
 
 def _covariance(sol, n_obs: int):
@@ -261,11 +338,11 @@ def fit_full(al: Alignments, *, refine: bool = True, loo: bool = True) -> SpaamF
         P = _compose(K, R, C)
         return SpaamFit("full-dlt", P, C, reprojection_rms_px(P, al.q_px, al.X_m), cond, len(al), K=K, R=R,
                         warnings=tuple(warns), n_params=11)
-    sol = _refine_full(P, al.q_px, al.X_m)
-    K, R, C = _full_unpack(sol.x)
+    P = refine_projection(P, al.q_px, al.X_m)
+    K, R, C = decompose_projection(P)
     P = _compose(K, R, C)
-    cov = _covariance(sol, 2 * len(al))
-    sd = None if cov is None else np.sqrt(np.clip(np.diag(cov)[8:11], 0, None))
+    # uncertainty of the centre: Gauss-Newton covariance in the physical parameters (K, R, C)
+    sd = _centre_sd(K, R, C, al)
     res = (_project(P, al.X_m) - al.q_px)
     fit = SpaamFit("full", P, C, reprojection_rms_px(P, al.q_px, al.X_m), cond, len(al), eye_position_sd_m=sd,
                    K=K, R=R, warnings=tuple(warns), n_params=11, residuals_px=res)
@@ -296,49 +373,72 @@ def _loo(al: Alignments, fitter, min_n: int, warns: list) -> float | None:
 # -- models given the display ---------------------------------------------------------------------
 
 
-def _eye_system(al: Alignments, screen: VirtualScreen, depth_m):
-    """Rows of the linear system whose solution E puts every alignment's physical point X on the
-    ray from E through its screen point S, scaled to screen pixels.
+def _solve3(A, b):
+    """3x3 linear solve by Cramer's rule in plain floats (the numpy call costs more than the arithmetic)."""
+    (a, b_, c), (d, e, f), (g, h, i) = A.tolist()
+    x, y, z = b.tolist()
+    det = a * (e * i - f * h) - b_ * (d * i - f * g) + c * (d * h - e * g)
+    if det == 0 or not math.isfinite(det):
+        raise DegenerateError("the alignment rays do not meet in a point (singular system)")
+    return np.array([
+        (x * (e * i - f * h) - b_ * (y * i - f * z) + c * (y * h - e * z)) / det,
+        (a * (y * i - f * z) - x * (d * i - f * g) + c * (d * z - y * g)) / det,
+        (a * (e * z - y * h) - b_ * (d * z - y * g) + x * (d * h - e * g)) / det,
+    ])
 
-    Collinearity of E, X and S is ``r(E) = (S - X) n.(X - E) - (X - E) h = 0`` with n the screen
-    normal and ``h = n.(c - X)``; it is linear in E, and ``r / n.(X - E)`` is exactly the on-screen
-    error ``S - S_pred``. ``depth_m`` (n,) is that depth ``n.(X - E)`` for an estimate of E.
+
+def eye_point_linear(q_px, X_m, screen: VirtualScreen, *, passes: int = 2):
+    """The eye point whose rays through the physical points ``X_m`` (n, 3) meet the screen at the
+    aligned pixels ``q_px`` (n, 2): weighted linear least squares in screen pixels, closed form.
+
+    Collinearity of E, X and the screen point S is ``r(E) = (S - X) n.(X - E) - (X - E) h = 0``
+    (n the screen normal, ``h = n.(c - X)``), linear in E, and ``r / n.(X - E)`` is exactly the
+    on-screen error. The weights ``1 / n.(X - E)`` are taken at the headset origin on the first pass
+    and at the previous solution after. Returns ``(E (3,), A (2n, 3), b (2n,))``, the last weighted
+    system, for diagnostics.
     """
-    n = screen.normal_m
-    S = screen.pixel_to_point(al.q_px)
-    X = al.X_m
-    h = (screen.center_m - X) @ n
+    nrm = screen.normal_m
+    Rx, Ry = screen.R_head_screen[:, 0], screen.R_head_screen[:, 1]
+    q = np.asarray(q_px, float)
+    X = np.asarray(X_m, float)
+    pp = screen.principal_px
+    S = screen.center_m + ((q[:, 0] - pp[0]) * screen.pitch_m)[:, None] * Rx \
+        + ((q[:, 1] - pp[1]) * screen.pitch_m)[:, None] * Ry
     D = S - X
-    U = screen.R_head_screen[:, :2].T / screen.pitch_m  # (2, 3): metres on the screen -> pixels
-    A = h[:, None, None] * np.eye(3)[None] - D[:, :, None] * n[None, None, :]  # (n, 3, 3)
-    b = -(D * (X @ n)[:, None] - X * h[:, None])
-    w = 1.0 / depth_m
-    A2 = np.einsum("ij,njk->nik", U, A) * w[:, None, None]
-    b2 = (b @ U.T) * w[:, None]
-    return A2.reshape(-1, 3), b2.reshape(-1)
+    Xn = X @ nrm
+    h = screen.center_m @ nrm - Xn
+    inv_p = 1.0 / screen.pitch_m
+    n2 = 2 * len(q)
+    A = np.empty((n2, 3))
+    b = np.empty(n2)
+    for k, ax in enumerate((Rx, Ry)):
+        Dk = D @ ax
+        A[k::2] = (h[:, None] * ax[None, :] - Dk[:, None] * nrm[None, :]) * inv_p
+        b[k::2] = (X @ ax * h - Dk * Xn) * inv_p
+    E = np.zeros(3)
+    for _ in range(passes):
+        depth = Xn - E @ nrm
+        if depth.min() <= 0:
+            raise DegenerateError("an aligned point lies behind the eye")
+        w = np.repeat(1.0 / depth, 2)
+        Aw = A * w[:, None]
+        bw = b * w
+        E = _solve3(Aw.T @ Aw, Aw.T @ bw)
+    return E, Aw, bw
 
 
 def fit_eye(al: Alignments, screen: VirtualScreen, *, loo: bool = True) -> SpaamFit:
     """Eye point only, given the measured screen: each alignment is a line through its screen point
-    and its physical point, and the eye lies on all of them. Closed form: a weighted linear least
-    squares in screen pixels. Its weights are the depths of the points from the eye: unit weights first,
-    then twice the depths from the previous solution (three small solves)."""
+    and its physical point, and the eye lies on all of them (:func:`eye_point_linear`, closed form;
+    three passes here, so that the weights are those of the solution even far from the origin)."""
     warns = list(geometry_warnings(al, "eye"))
     if len(al) < MIN_ALIGNMENTS["eye"]:
         raise DegenerateError(f"the eye model needs at least 3 alignments, got {len(al)}")
-    n = screen.normal_m
-    E = None
-    for _ in range(3):
-        # weights: each point's depth from the eye; unit weights on the first pass
-        depth = np.ones(len(al)) if E is None else (al.X_m - E) @ n
-        if np.any(depth <= 0):
-            raise DegenerateError("an aligned point lies behind the eye")
-        A, b = _eye_system(al, screen, depth)
-        sv = np.linalg.svd(A, compute_uv=False)
-        cond = float(sv[0] / sv[-1]) if sv[-1] > 0 else math.inf
-        if not math.isfinite(cond) or cond > 1e10:
-            raise DegenerateError(f"the alignment rays do not meet in a point: condition number {cond:.3g}")
-        E, *_ = np.linalg.lstsq(A, b, rcond=None)
+    E, A, b = eye_point_linear(al.q_px, al.X_m, screen, passes=3)
+    sv = np.linalg.svd(A, compute_uv=False)
+    cond = float(sv[0] / sv[-1]) if sv[-1] > 0 else math.inf
+    if not math.isfinite(cond) or cond > 1e10:
+        raise DegenerateError(f"the alignment rays do not meet in a point: condition number {cond:.3g}")
     P = screen.projection_3x4(E)
     res = _project(P, al.X_m) - al.q_px
     rms = float(np.sqrt(np.mean(np.sum(res * res, axis=1))))

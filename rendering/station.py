@@ -39,14 +39,15 @@ def _progress(msg: str, quiet: bool):
 
 def board_poses(n: int, board: CharucoBoard, K, size_px, rng) -> list[np.ndarray]:
     """``n`` well-spread board poses (4x4, board -> camera, OpenCV) for intrinsics calibration: the
-    board's centre at pixels spread over the image, 0.45-0.85 m away, tilted up to 40 degrees."""
+    board's centre on a 4 x 3 grid over the image (then at random), 0.5-0.85 m away, tilted up to
+    40 degrees, so that corners reach the image's edges."""
     W, H = size_px
     poses = []
-    grid = [(u, v) for v in (0.3, 0.5, 0.7) for u in (0.3, 0.5, 0.7)]
+    grid = [(u, v) for v in (0.25, 0.5, 0.75) for u in (0.22, 0.41, 0.59, 0.78)]
     Kinv = np.linalg.inv(K)
     bw, bh = board.size_m
     for i in range(n):
-        u, v = grid[i % len(grid)] if i < len(grid) else rng.uniform(0.3, 0.7, 2)
+        u, v = grid[i % len(grid)] if i < len(grid) else rng.uniform(0.2, 0.8, 2)
         dist = rng.uniform(0.5, 0.85)
         ray = Kinv @ np.array([u * W, v * H, 1.0])
         center = ray / ray[2] * dist

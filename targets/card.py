@@ -67,20 +67,24 @@ class CardTarget:
         face = textured_quad(self.face_image(), self.width_m, self.height_m)
         T_face = np.array([[1.0, 0, 0, -self.width_m / 2], [0, -1.0, 0, self.height_m / 2], [0, 0, -1.0, 0],
                            [0, 0, 0, 1.0]])
-        n = 96
-        t = np.linspace(0, 2 * np.pi, n, endpoint=False)
-        ring = np.column_stack([self.dot_radius_m * np.cos(t), self.dot_radius_m * np.sin(t), np.zeros(n)])
-        verts = np.vstack([np.zeros(3), ring])
-        faces = np.array([[0, 1 + i, 1 + (i + 1) % n] for i in range(n)])
         g = self.dot_grey
         mat = pyrender.MetallicRoughnessMaterial(baseColorFactor=[g, g, g, 1.0], doubleSided=True, metallicFactor=0.0)
+        dot = pyrender.Mesh.from_trimesh(self.dot_trimesh(), material=mat, smooth=False)
         out = [(face, T_face)]
         for f in self.features_m():
             T = np.eye(4)
             T[:3, 3] = f
-            prim = pyrender.Primitive(positions=verts, indices=faces, material=mat, mode=4)
-            out.append((pyrender.Mesh([prim]), T))
+            out.append((dot, T))
         return out
+
+    def dot_trimesh(self, n: int = 96):
+        """One dot: a regular ``n``-gon fan in the card plane (trimesh), centred at the origin."""
+        import trimesh
+
+        t = np.linspace(0, 2 * np.pi, n, endpoint=False)
+        ring = np.column_stack([self.dot_radius_m * np.cos(t), self.dot_radius_m * np.sin(t), np.zeros(n)])
+        faces = np.array([[0, 1 + i, 1 + (i + 1) % n] for i in range(n)])
+        return trimesh.Trimesh(vertices=np.vstack([np.zeros(3), ring]), faces=faces, process=False)
 
     def bounding_radius_m(self) -> float:
         return 0.5 * float(np.hypot(self.width_m, self.height_m))
