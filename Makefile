@@ -42,7 +42,7 @@ bench: env
 	$(VENV)/bin/arcal bench
 
 bench-micro: env
-	$(PYTHON) -m pytest -q -m benchmark tests
+	$(PYTHON) -m pytest -q -m microbench -p no:randomly tests
 
 clean:
 	rm -rf build dist *.egg-info .pytest_cache .hypothesis

@@ -73,7 +73,17 @@ def register(sub):
     h.add_argument("--json", action="store_true")
     h.set_defaults(func=cmd_horopter)
 
-    for parser in (e, d, t, m, h):
+    c = psub.add_parser("choose", help="the cheapest rendering mode whose error stays below 1 JND for a scene")
+    add_eye_flags(c)
+    c.add_argument("--scene", help="scene TOML: [[targets]] position = \"x,y,z<unit>\" (headset frame)")
+    c.add_argument("--depths", help="or straight-ahead targets at these distances, e.g. 0.5,1,2m")
+    c.add_argument("--display-distance", help="virtual image distance (default: the headset profile's)")
+    c.add_argument("--headset", default="hololens1", help="headset profile for the display distance")
+    c.add_argument("--threshold", type=float, default=1.0, help="JND threshold (default 1)")
+    c.add_argument("--json", action="store_true")
+    c.set_defaults(func=cmd_choose)
+
+    for parser in (e, d, t, m, h, c):
         parser.add_argument("--debug", action="store_true", help=argparse_suppress())
 
 
@@ -215,3 +225,58 @@ def cmd_horopter(args) -> int:
     png = horopter_png(viewer, P, title="horopters, fixation (" + ", ".join(f"{v:g}" for v in P) + ") m")
     path = atomic_write_bytes(args.out, png, force=args.force)
     return emit({"out": str(path), "fixation_m": P}, args, f"wrote {path}")
+
+
+def scene_targets(args):
+    """Targets (k, 3) from --scene (TOML) or --depths."""
+    from arcal.tabular import read_toml
+    from arcal.units import parse_length_m
+
+    if bool(args.scene) == bool(args.depths):
+        raise InputError("give either --scene FILE or --depths", field="--scene")
+    if args.depths:
+        parts = [p.strip() for p in args.depths.split(",")]
+        unit = "".join(ch for ch in parts[-1] if ch.isalpha())
+        try:
+            ds = [parse_length_m(p if any(ch.isalpha() for ch in p) else p + unit, name="--depths") for p in parts]
+        except ValueError as exc:
+            raise InputError(str(exc).split(": ", 1)[-1], field="--depths") from None
+        if any(not (0.05 <= x <= 1e4) for x in ds):
+            raise InputError("depths must lie between 5 cm and 10 km", field="--depths")
+        return np.array([[0.0, 0.0, -x] for x in ds])
+    raw = read_toml(args.scene, field="--scene")
+    ts = raw.get("targets")
+    if not isinstance(ts, list) or not ts:
+        raise InputError("needs a [[targets]] list", source=str(args.scene), field="targets")
+    out = []
+    for i, t in enumerate(ts):
+        if not isinstance(t, dict) or "position" not in t:
+            raise InputError("needs position = \"x,y,z<unit>\"", source=str(args.scene), field=f"targets[{i}]")
+        try:
+            p = np.array(check_fixation(flag_point(f"targets[{i}].position")(str(t["position"])),
+                                        field=f"targets[{i}].position"))
+        except InputError as exc:
+            raise InputError(exc.detail, source=str(args.scene), field=exc.field) from None
+        out.append(p)
+    return np.array(out)
+
+
+def cmd_choose(args) -> int:
+    from arcal.choose import choose_mode
+    from arcal.profiles import load_headset
+
+    viewer = viewer_from_args(args)
+    P = scene_targets(args)
+    for p in P:
+        if np.linalg.norm(p - viewer.centers_m, axis=-1).min() < 0.02:
+            raise InputError("a target lies at the eye", field="--scene")
+    d = _display_distance(args) if args.display_distance else load_headset(args.headset).distance_m
+    if not (args.threshold > 0 and math.isfinite(args.threshold)):
+        raise InputError("must be a positive number of JND", field="--threshold")
+    ch = choose_mode(viewer, P, screen_distance_m=d, threshold_jnd=args.threshold)
+    out = {"chosen_mode": ch.mode, "reason": ch.reason, "candidates": ch.candidates,
+           "display_distance_m": None if math.isinf(d) else d, "threshold_jnd": args.threshold}
+    text = format_table([[c["mode"], c["eye_model"], c["cost"], c["worst_jnd"]] for c in ch.candidates],
+                        ["mode", "eye model", "cost", "worst JND"])
+    text += f"\nchosen: {ch.mode}: {ch.reason}"
+    return emit(out, args, text)

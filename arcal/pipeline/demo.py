@@ -55,6 +55,12 @@ def _score_into(folder: Path, *, headset, user, calibration, modes, depths_m, tr
     timings["scoring"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     setup = _setup_dict(headset, user, ipd_setting_m, tracker)
+    from arcal.choose import choose_mode
+
+    d = calibration["display"].left.distance_from([0, 0, 0]) if calibration and calibration.get("display") else headset.distance_m
+    viewer = user.viewer()
+    choice = choose_mode(viewer, [[0.0, 0.0, -z] for z in depths_m], screen_distance_m=float(d))
+    extra = {**(extra or {}), "choice": choice.as_dict()}
     report = write_report(folder, ev, setup=setup, timings_s=timings, mode_notes={m: list(c.notes) for m, c in configs.items()},
                           extra=extra)
     report["timings_s"]["report"] = time.perf_counter() - t0
