@@ -13,7 +13,7 @@ from pathlib import Path
 
 from arcal.errors import InputError
 
-__all__ = ["read_csv", "read_toml", "require_file", "MAX_TEXT_BYTES"]
+__all__ = ["read_csv", "read_toml", "read_text", "require_file", "MAX_TEXT_BYTES"]
 
 #: Text inputs larger than this are refused before reading (a station's files are kilobytes).
 MAX_TEXT_BYTES = 64 * 1024 * 1024
@@ -30,7 +30,8 @@ def require_file(path, *, field: str | None = None) -> Path:
     return p
 
 
-def _read_text(p: Path) -> str:
+def read_text(p: Path) -> str:
+    """A text file as UTF-8, with one-line errors naming it."""
     try:
         return p.read_text(encoding="utf-8-sig")
     except UnicodeDecodeError:
@@ -51,7 +52,7 @@ def read_csv(path, columns: dict, *, optional: dict | None = None, min_rows: int
         Columns that may be absent (or empty in a row: the value is then ``None``).
     """
     p = require_file(path)
-    text = _read_text(p)
+    text = read_text(p)
     reader = csv.DictReader(text.splitlines())
     header = [h.strip() for h in (reader.fieldnames or [])]
     if not header:
@@ -117,6 +118,6 @@ def _convert(val: str, typ, p: Path, name: str, line: int):
 def read_toml(path, *, field: str | None = None) -> dict:
     p = require_file(path, field=field)
     try:
-        return tomllib.loads(_read_text(p))
+        return tomllib.loads(read_text(p))
     except tomllib.TOMLDecodeError as exc:
         raise InputError(f"not valid TOML: {exc}", source=str(p)) from None

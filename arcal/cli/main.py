@@ -45,6 +45,15 @@ def main(argv=None) -> int:
         msg = str(exc).replace("\n", " ")
         print(f"arcal: error: {msg}", file=sys.stderr)
         return 2
+    except (OSError, ValueError, KeyError, TypeError, IndexError, ArithmeticError, RuntimeError) as exc:
+        # Input that slipped past the checks at the boundary (a malformed file deep in a library,
+        # a full disk): still one line and exit code 2, never a traceback, unless --debug.
+        if debug:
+            raise
+        where = f" ({exc.filename})" if isinstance(exc, OSError) and getattr(exc, "filename", None) else ""
+        msg = (str(exc).strip().splitlines() or [""])[0]
+        print(f"arcal: error: {type(exc).__name__}{where}: {msg} (--debug shows the traceback)", file=sys.stderr)
+        return 2
     except BrokenPipeError:  # e.g. `arcal ... --json | head`
         import os
 

@@ -102,8 +102,10 @@ def read_trials(path):
     """Trials as ``extent_px,correct`` (0/1) or ``extent_px,n_correct,n_total`` -> (k, 3) pooled."""
     from calibration.noparallax import aggregate_trials
 
-    with open(_existing(path), encoding="utf-8-sig") as fh:
-        header = [h.strip() for h in fh.readline().split(",")]
+    from arcal.tabular import read_text
+
+    text = read_text(_existing(path))
+    header = [h.strip() for h in (text.splitlines() or [""])[0].split(",")]
     if "n_correct" in header or "n_total" in header:
         rows = read_csv(path, {"extent_px": float, "n_correct": int, "n_total": int})
         for i, r in enumerate(rows, start=2):
