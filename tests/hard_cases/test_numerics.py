@@ -55,9 +55,13 @@ def test_nc_to_zero_equals_the_conventional_model_exactly():
     P = np.array([[0.1, 0.0, -0.5], [-0.2, 0.1, -1.5]])
     for d in (0.7, math.inf):
         for mode in MODES:
-            # the eye points are bitwise those of the rotation-centre model ...
-            np.testing.assert_array_equal(v0.eye_points_m(mode, P, screen_distance_m=d),
-                                          np.broadcast_to(v0.centers_m, (2, 2, 3)))
+            # the eye points are those of the rotation-centre model: bitwise, except the fine-tuned
+            # separation, which is solved for (closed form, rounding at 1e-17 m) ...
+            E = v0.eye_points_m(mode, P, screen_distance_m=d)
+            if mode == "fine-tuned":
+                np.testing.assert_allclose(E, np.broadcast_to(v0.centers_m, (2, 2, 3)), rtol=0, atol=1e-15)
+            else:
+                np.testing.assert_array_equal(E, np.broadcast_to(v0.centers_m, (2, 2, 3)))
             # ... so the error is zero up to the rounding of the screen intersection (1e-13 arcmin)
             assert np.abs(vergence_error_arcmin(v0, P, mode, screen_distance_m=d)).max() < 1e-12
     # and a tiny nc gives a tiny error, continuously
