@@ -43,6 +43,9 @@ def atomic_write_bytes(path, data: bytes, *, force: bool = False, flag: str = "-
             f.write(data)
             f.flush()
             os.fsync(f.fileno())
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes it private; the result is an ordinary file
         os.replace(tmp, p)
     except BaseException:
         try:

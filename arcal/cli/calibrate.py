@@ -13,7 +13,7 @@ import numpy as np
 from arcal.cli.common import emit, flag_angles, flag_length, format_table
 from arcal.conventions import EYES
 from arcal.errors import DegenerateError, InputError
-from arcal.io import atomic_write_json, atomic_write_text, check_can_write
+from arcal.io import atomic_write_bytes, atomic_write_json, atomic_write_text, check_can_write
 
 __all__ = ["register"]
 
@@ -71,7 +71,18 @@ def register(sub):
     sim.add_argument("--json", action="store_true")
     sim.set_defaults(func=cmd_simulate)
 
-    for p in (cam, d, s, sim):
+    bd = ssub.add_parser("board", help="a printable ChArUco board (PNG at a given resolution) and its definition")
+    bd.add_argument("--squares", default="10x7", help="squares across x down (default 10x7)")
+    bd.add_argument("--square", default="35mm", help="square size (default 35mm)")
+    bd.add_argument("--marker", default="26mm", help="marker size (default 26mm)")
+    bd.add_argument("--dictionary", default="DICT_5X5_100")
+    bd.add_argument("--dpi", type=int, default=300, help="print resolution (default 300)")
+    bd.add_argument("--out", required=True, help="PNG to write (a TOML of the definition is written beside it)")
+    bd.add_argument("--force", action="store_true")
+    bd.add_argument("--json", action="store_true")
+    bd.set_defaults(func=cmd_board)
+
+    for p in (cam, d, s, sim, bd):
         p.add_argument("--debug", action="store_true", help=argparse.SUPPRESS)
 
 
@@ -284,3 +295,41 @@ def cmd_simulate(args) -> int:
             f"{2 * len(station.eyebox_positions_m)} display views, {2 * station.alignments_per_eye} alignments "
             f"(headset {headset.name}, user {user.name})")
     return emit(out, args, text)
+
+
+def cmd_board(args) -> int:
+    from PIL import Image
+
+    from arcal.errors import ArcalValueError
+    from targets.charuco import CharucoBoard
+
+    try:
+        sx, sy = (int(x) for x in args.squares.lower().split("x"))
+    except ValueError:
+        raise InputError(f"{args.squares!r} is not COLSxROWS, e.g. 10x7", field="--squares") from None
+    sq = flag_length("--square")(args.square)
+    mk = flag_length("--marker")(args.marker)
+    if not (5 <= args.dpi <= 2400):
+        raise InputError("must be between 5 and 2400", field="--dpi")
+    try:
+        board = CharucoBoard(sx, sy, sq, mk, args.dictionary)
+    except ArcalValueError as exc:
+        raise InputError(str(exc), field="--squares") from None
+    px_per_square = int(round(sq / 0.0254 * args.dpi))
+    if px_per_square < 20 or px_per_square * max(sx, sy) > 30000:
+        raise InputError(f"{px_per_square} px a square at {args.dpi} dpi: choose another --dpi", field="--dpi")
+    out = Path(args.out)
+    toml_path = out.with_suffix(".toml")
+    check_can_write(out, force=args.force)
+    check_can_write(toml_path, force=args.force)
+    import io
+
+    buf = io.BytesIO()
+    Image.fromarray(board.image(px_per_square)).save(buf, format="PNG", dpi=(args.dpi, args.dpi))
+    atomic_write_bytes(out, buf.getvalue(), force=args.force)
+    atomic_write_text(toml_path, (f"# ChArUco board printed as {out.name} at {args.dpi} dpi: check the printed square "
+                                  f"size with a ruler\nsquares_x = {sx}\nsquares_y = {sy}\nsquare_m = {sq!r}\n"
+                                  f"marker_m = {mk!r}\ndictionary = \"{args.dictionary}\"\n"), force=args.force)
+    res = {"out": str(out), "definition": str(toml_path), **board.as_dict(), "px_per_square": px_per_square,
+           "size_mm": [sx * sq * 1e3, sy * sq * 1e3]}
+    return emit(res, args, f"wrote {out} ({sx * sq * 1e3:.0f} x {sy * sq * 1e3:.0f} mm at {args.dpi} dpi) and {toml_path}")

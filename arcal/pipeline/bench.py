@@ -339,14 +339,15 @@ def bench_plot_png(records) -> bytes:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    tasks = [t for t in dict.fromkeys(r["task"] for r in records)
-             if any(math.isfinite(r["error"]) for r in records if r["task"] == t and r["error"] is not None)]
+    def plottable(r):
+        return r["error"] is not None and math.isfinite(r["error"]) and r["seconds"] > 0
+
+    tasks = [t for t in dict.fromkeys(r["task"] for r in records) if any(plottable(r) for r in records if r["task"] == t)]
     cols = 3
     rows = math.ceil(len(tasks) / cols)
     fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 3.4 * rows), squeeze=False)
     for ax, task in zip(axes.ravel(), tasks):
-        rs = [r for r in records if r["task"] == task and r["error"] is not None and math.isfinite(r["error"])
-              and r["seconds"] > 0]
+        rs = [r for r in records if r["task"] == task and plottable(r)]
         for r in rs:
             ax.scatter([r["seconds"]], [r["error"]], s=40)
             ax.annotate(r["method"], (r["seconds"], r["error"]), fontsize=8, xytext=(4, 4), textcoords="offset points")
