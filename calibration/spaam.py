@@ -397,24 +397,23 @@ def eye_point_linear(q_px, X_m, screen: VirtualScreen, *, passes: int = 2):
     and at the previous solution after. Returns ``(E (3,), A (2n, 3), b (2n,))``, the last weighted
     system, for diagnostics.
     """
-    nrm = screen.normal_m
-    Rx, Ry = screen.R_head_screen[:, 0], screen.R_head_screen[:, 1]
+    R = screen.R_head_screen
+    nrm = R[:, 2]
     q = np.asarray(q_px, float)
     X = np.asarray(X_m, float)
-    pp = screen.principal_px
-    S = screen.center_m + ((q[:, 0] - pp[0]) * screen.pitch_m)[:, None] * Rx \
-        + ((q[:, 1] - pp[1]) * screen.pitch_m)[:, None] * Ry
-    D = S - X
+    # screen points S = c + (q - q0) pitch [x_s y_s]; D = S - X, in screen axes (n, 2) and along n
+    Rxy = R[:, :2]
+    c = screen.center_m
+    XU = X @ Rxy
+    DU = (q - screen.principal_px) * screen.pitch_m + (c @ Rxy) - XU
     Xn = X @ nrm
-    h = screen.center_m @ nrm - Xn
+    h = (c @ nrm) - Xn
     inv_p = 1.0 / screen.pitch_m
-    n2 = 2 * len(q)
-    A = np.empty((n2, 3))
-    b = np.empty(n2)
-    for k, ax in enumerate((Rx, Ry)):
-        Dk = D @ ax
-        A[k::2] = (h[:, None] * ax[None, :] - Dk[:, None] * nrm[None, :]) * inv_p
-        b[k::2] = (X @ ax * h - Dk * Xn) * inv_p
+    # rows (n, 2, 3): h x_k - (D.x_k) n ; right-hand sides (n, 2): (X.x_k) h - (D.x_k) (X.n)
+    A = (h[:, None, None] * Rxy.T[None] - DU[:, :, None] * nrm) * inv_p
+    b = (XU * h[:, None] - DU * Xn[:, None]) * inv_p
+    A = A.reshape(-1, 3)
+    b = b.reshape(-1)
     E = np.zeros(3)
     for _ in range(passes):
         depth = Xn - E @ nrm
