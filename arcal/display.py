@@ -235,9 +235,3 @@ class Display:
     def center_separation_m(self) -> float:
         """Distance between the two screens' centres, metres."""
         return float(np.linalg.norm(self.right.center_m - self.left.center_m))
-
-
-def check_screen_in_front(screen: VirtualScreen, eye_m) -> None:
-    """Raise :class:`DegenerateError` unless ``eye_m`` lies in front of ``screen``."""
-    if np.any(screen.distance_from(eye_m) <= 0):
-        raise DegenerateError("eye point is not in front of the screen")

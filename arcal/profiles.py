@@ -7,7 +7,7 @@ Quantities are strings with units (``"2m"``, ``"34deg"``; :mod:`arcal.units`). A
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np

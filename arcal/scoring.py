@@ -27,7 +27,6 @@ import numpy as np
 from arcal.conventions import EYES, azimuth
 from arcal.display import Display, VirtualScreen
 from arcal.errors import ArcalValueError
-from arcal.eye import EyeModel
 from arcal.perception import jnd_between
 from arcal.viewer import StereoViewer
 

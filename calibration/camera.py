@@ -113,7 +113,6 @@ def calibrate_camera(detections: list[CharucoDetection], board: CharucoBoard, si
                      uncertainty_distance_m: float = 2.0) -> CameraCalibration:
     """Calibrate one camera from ChArUco detections (one per image)."""
     import cv2
-    import mrcal
 
     if lensmodel not in LENSMODELS:
         raise InputError(f"unknown lens model {lensmodel!r}; choose from {', '.join(LENSMODELS)}", field="--lensmodel")

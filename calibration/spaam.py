@@ -144,17 +144,6 @@ class SpaamFit:
 # -- the full model -------------------------------------------------------------------------------
 
 
-def _normaliser(x):
-    """Hartley's similarity: centroid to the origin, mean distance sqrt(dim)."""
-    dim = x.shape[1]
-    c = x.mean(0)
-    s = math.sqrt(dim) / max(np.linalg.norm(x - c, axis=1).mean(), 1e-300)
-    T = np.eye(dim + 1)
-    T[:dim, :dim] *= s
-    T[:dim, dim] = -s * c
-    return T
-
-
 def dlt(q_px, X_m):
     """Hartley-normalised DLT. Returns ``(P, condition_number)``; P (3, 4), unit Frobenius norm,
     with points in front (positive depth). The condition number is sigma_1 / sigma_11 of the

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["textured_quad", "add_camera"]
+__all__ = ["textured_quad"]
 
 
 def textured_quad(image, width_m: float, height_m: float, *, emissive: bool = True):
@@ -28,8 +28,3 @@ def textured_quad(image, width_m: float, height_m: float, *, emissive: bool = Tr
                                              roughnessFactor=1.0)
     prim = pyrender.Primitive(positions=v, indices=faces, texcoord_0=uv, material=mat, mode=4)
     return pyrender.Mesh([prim])
-
-
-def add_camera(scene, camera, pose_gl):
-    """Add a camera node at a pyrender (OpenGL) pose; returns the node."""
-    return scene.add(camera, pose=np.asarray(pose_gl, float))

@@ -165,7 +165,7 @@ def simulate_station(headset: HeadsetProfile, user: UserProfile, station: Statio
         (tmp / "manifest.json").write_text(json.dumps(to_jsonable(manifest), indent=1) + "\n")
         viewer = user.viewer()
         truth = {
-            "headset": headset.name, "user": user.name, "seed": seed,
+            "headset": headset.name, "user_name": user.name, "seed": seed,
             "camera_K": K,
             "display": {eye: {"center_m": display.screen(eye).center_m, "R_head_screen": display.screen(eye).R_head_screen,
                               "pitch_m": display.screen(eye).pitch_m,

@@ -20,7 +20,6 @@ from calibration.noparallax import (
     run_schedule,
     second_block_levels_px,
 )
-from calibration.study import analyse_trials
 
 
 def test_eq1_round_trip_exact_and_paper_number():

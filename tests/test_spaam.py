@@ -6,11 +6,9 @@ import math
 import numpy as np
 import pytest
 
-from arcal.display import Display
 from arcal.errors import DegenerateError
 from arcal.eye import EyeModel
 from arcal.profiles import load_headset, load_user
-from arcal.viewer import StereoViewer
 from calibration.simulate import simulate_alignments, spread_points
 from calibration.spaam import (
     Alignments,

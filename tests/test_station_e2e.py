@@ -76,6 +76,7 @@ def test_full_model_on_station_alignments(station, capsys):
     d, cap, truth = station
     rc = main(["calibrate", "spaam", str(cap / "alignments.csv"), "--model", "full", "--json"])
     res = json.loads(capsys.readouterr().out)
+    assert rc == 0
     C_true = np.array(truth["user"]["rotation_centers_m"])
     for i, eye in enumerate(("left", "right")):
         E = np.array(res["eyes"][eye]["eye_position_m"])

@@ -6,7 +6,7 @@ import json
 import math
 import sys
 
-from arcal.conventions import DEFAULT_ALPHA_INFERIOR_RAD, DEFAULT_ALPHA_NASAL_RAD, DEFAULT_IPD_M, DEFAULT_NC_M
+from arcal.conventions import DEFAULT_IPD_M
 from arcal.errors import InputError, UnitError
 from arcal.eye import EyeModel
 from arcal.io import to_jsonable

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import math
 
 import numpy as np
@@ -84,13 +85,7 @@ def register(sub):
     c.set_defaults(func=cmd_choose)
 
     for parser in (e, d, t, m, h, c):
-        parser.add_argument("--debug", action="store_true", help=argparse_suppress())
-
-
-def argparse_suppress():
-    import argparse
-
-    return argparse.SUPPRESS
+        parser.add_argument("--debug", action="store_true", help=argparse.SUPPRESS)
 
 
 def _display_distance(args):

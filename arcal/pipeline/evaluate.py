@@ -130,12 +130,3 @@ def evaluate(configs: dict[str, RenderConfig], *, true_viewer: StereoViewer, tru
     progress_done(quiet=quiet)
     ev.timings_s = {"scoring_analytic": t_analytic, "scoring_rendered": t_render}
     return ev
-
-
-def best_mode_per_depth(records, key="disparity_error_arcmin"):
-    out = {}
-    for r in records:
-        d = r["depth_m"]
-        if d not in out or r[key] < out[d][1]:
-            out[d] = (r["mode"], r[key])
-    return {d: m for d, (m, _) in out.items()}

@@ -7,8 +7,6 @@ import base64
 import html
 import io
 
-import numpy as np
-
 __all__ = ["plots_png", "render_html"]
 
 MODE_COLORS = {"conventional": "tab:red", "fine-tuned": "tab:orange", "gaze-contingent": "tab:green",
