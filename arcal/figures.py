@@ -55,7 +55,8 @@ def map_png(dmap: DisparityMap, *, title: str) -> bytes:
 
 def horopter_png(viewer: StereoViewer, fixation_m, *, title: str) -> bytes:
     """Fig. 4: Vieth-Mueller horopters (top view) through the fixation point for the eye points of
-    the centre-of-rotation model, the optical-axis no-parallax model and the visual-axis model."""
+    the centre-of-rotation model, the optical-axis no-parallax model and the visual-axis model;
+    left the whole circles, right a zoom on the left eye where the three models part."""
     plt = _pyplot()
     P = np.asarray(fixation_m, float)
     models = [
@@ -63,14 +64,17 @@ def horopter_png(viewer: StereoViewer, fixation_m, *, title: str) -> bytes:
         ("no-parallax point, optical axis", viewer.eye_points_m("optical-axis", P), "tab:blue", ":"),
         ("no-parallax point, visual axis", viewer.eye_points_m("gaze-contingent", P), "tab:green", "-"),
     ]
-    fig, ax = plt.subplots(figsize=(6.5, 6.5))
-    t = np.linspace(0, 2 * math.pi, 720)
+    fig, (ax, zx) = plt.subplots(1, 2, figsize=(12, 6), gridspec_kw={"width_ratios": [1, 1]})
+    t = np.linspace(0, 2 * math.pi, 4000)
     for label, pts, color, ls in models:
         center, radius = vieth_muller_circle(pts[0], pts[1], P)
-        ax.plot(center[0] + radius * np.cos(t), -(center[1] + radius * np.sin(t)), ls, color=color, label=label)
-        ax.plot(pts[:, 0], -pts[:, 2], "o", color=color, ms=4)
+        cx, cz = center[0] + radius * np.cos(t), -(center[1] + radius * np.sin(t))
+        for a, mm in ((ax, 1.0), (zx, 1e3)):
+            a.plot(cx * mm, cz * mm, ls, color=color, label=label)
+            a.plot(pts[:, 0] * mm, -pts[:, 2] * mm, "o", color=color, ms=5)
         for e in pts:
             ax.plot([e[0], P[0]], [-e[2], -P[2]], color=color, lw=0.5, alpha=0.5)
+            zx.plot(np.array([e[0], P[0]]) * 1e3, np.array([-e[2], -P[2]]) * 1e3, color=color, lw=0.6, alpha=0.6)
     ax.plot([P[0]], [-P[2]], "r*", ms=12, label="fixation")
     ax.set_aspect("equal")
     span = max(abs(P[2]), abs(P[0]), 0.05) * 1.3
@@ -80,4 +84,12 @@ def horopter_png(viewer: StereoViewer, fixation_m, *, title: str) -> bytes:
     ax.set_ylabel("-z: distance ahead (m)")
     ax.legend(loc="upper right", fontsize=8)
     ax.set_title(title)
+    c = viewer.centers_m[0] * 1e3
+    zx.set_aspect("equal")
+    zx.set_xlim(c[0] - 6, c[0] + 6)
+    zx.set_ylim(-c[2] - 4, -c[2] + 12)
+    zx.set_xlabel("x (mm)")
+    zx.set_ylabel("-z (mm)")
+    zx.set_title("left eye, zoomed: where the three horopters pass")
+    zx.grid(True, alpha=0.3)
     return _png(fig)
