@@ -134,10 +134,20 @@ class VirtualScreen:
         """
         E = np.asarray(eye_m, float).reshape(3)
         R = self.R_head_screen.T
+        w = self.center_m - E
+        dist = float(w @ R[2])
+        if dist <= 0:
+            raise DegenerateError(f"eye point is not in front of the screen (distance {dist:.6g} m)")
+        f = dist / self.pitch_m
+        u0, v0 = self.principal_px - (w @ R[:2].T) / self.pitch_m  # foot of the perpendicular, px
+        # K [R | -R E] with K = [[f, 0, u0], [0, f, v0], [0, 0, 1]], written out
         Rt = np.empty((3, 4))
         Rt[:, :3] = R
         Rt[:, 3] = -R @ E
-        return self.intrinsics(E) @ Rt
+        P = Rt.copy()
+        P[0] = f * Rt[0] + u0 * Rt[2]
+        P[1] = f * Rt[1] + v0 * Rt[2]
+        return P
 
     def gl_view(self, eye_m) -> np.ndarray:
         """OpenGL view matrix (4, 4): headset -> GL eye space (x right, y up, looking down -z).

@@ -13,6 +13,7 @@ transducer), which for a difference far below the pedestal is ``|Delta| / Delta_
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -49,23 +50,32 @@ def jnd(error_arcmin, pedestal_arcmin=0.0, frequency_cpd=DEFAULT_FREQUENCY_CPD):
     return np.abs(np.asarray(error_arcmin, float)) / threshold_arcmin(pedestal_arcmin, frequency_cpd)
 
 
-def _transducer(s_arcmin, L):
-    """``F(s) = int_0^s dx / Delta_d(x)`` for ``s >= 0`` at fixed ``L = log10 f`` (closed form)."""
+@functools.lru_cache(maxsize=64)
+def _transducer_constants(L: float):
+    """For ``Delta_d(s) = a + b s + c s^2`` at fixed L: the closed form of ``int dx / Delta_d``."""
     a = _C0 + _CL * L + _CLL * L * L
     b = _CS + _CSL * L
     c = _CSS
     disc = b * b - 4 * a * c
+    if disc < 0:
+        r = math.sqrt(-disc)
+        return ("atan", r, b, c, 2.0 / r * math.atan(b / r))
+    r = math.sqrt(disc)
+    r1, r2 = (-b + r) / (2 * c), (-b - r) / (2 * c)  # both negative for the published fit
+    if max(r1, r2) >= 0:
+        raise ArcalValueError("threshold model has a root at a non-negative pedestal")
+    k = 1.0 / (c * (r1 - r2))
+    return ("log", r1, r2, k, k * math.log(r1 / r2))
+
+
+def _transducer(s_arcmin, L):
+    """``F(s) = int_0^s dx / Delta_d(x)`` for ``s >= 0`` at fixed ``L = log10 f`` (closed form)."""
     s = np.asarray(s_arcmin, float)
-    if np.all(disc < 0):
-        r = np.sqrt(-disc)
-        g = lambda x: 2.0 / r * np.arctan((2 * c * x + b) / r)  # noqa: E731
-    else:
-        r = np.sqrt(disc)
-        r1, r2 = (-b + r) / (2 * c), (-b - r) / (2 * c)  # both negative for the published fit
-        if max(np.max(r1), np.max(r2)) >= 0:
-            raise ArcalValueError("threshold model has a root at a non-negative pedestal")
-        g = lambda x: np.log((x - r1) / (x - r2)) / (c * (r1 - r2))  # noqa: E731
-    return g(s) - g(np.zeros_like(s))
+    kind, p, q, k, F0 = _transducer_constants(float(L))
+    if kind == "atan":
+        r, b, c = p, q, k
+        return 2.0 / r * np.arctan((2 * c * s + b) / r) - F0
+    return k * np.log((s - p) / (s - q)) - F0
 
 
 def jnd_between(disparity_a_arcmin, disparity_b_arcmin, frequency_cpd=DEFAULT_FREQUENCY_CPD):
@@ -73,6 +83,5 @@ def jnd_between(disparity_a_arcmin, disparity_b_arcmin, frequency_cpd=DEFAULT_FR
     L = math.log10(float(frequency_cpd))
     a = np.asarray(disparity_a_arcmin, float)
     b = np.asarray(disparity_b_arcmin, float)
-    Fa = np.sign(a) * _transducer(np.abs(a), L)
-    Fb = np.sign(b) * _transducer(np.abs(b), L)
-    return np.abs(Fb - Fa)
+    F = _transducer(np.abs(np.stack(np.broadcast_arrays(a, b))), L)
+    return np.abs(np.copysign(F[1], b) - np.copysign(F[0], a))

@@ -94,6 +94,8 @@ class EyeCamera:
     R_head_cam: np.ndarray
     K: np.ndarray
     size_px: tuple[int, int]
+    #: display pixels of the true screen this camera looks through -> camera pixels (3, 3)
+    display_homography: np.ndarray | None = None
 
     def project(self, X_m) -> np.ndarray:
         p = (np.asarray(X_m, float) - self.position_m) @ self.R_head_cam
@@ -143,7 +145,8 @@ def eye_cameras(true_viewer: StereoViewer, fixation_m, true_display: Display, *,
         size = int(2 * math.ceil(half / 8.0) * 8)
         size = max(size, 64)
         K = np.array([[f, 0.0, (size - 1) / 2.0], [0.0, f, (size - 1) / 2.0], [0.0, 0.0, 1.0]])
-        cams.append(EyeCamera(e, N[i], _look_rotation(P - N[i]), K, (size, size)))
+        cam = EyeCamera(e, N[i], _look_rotation(P - N[i]), K, (size, size))
+        cams.append(EyeCamera(e, N[i], cam.R_head_cam, K, (size, size), display_to_camera_homography(scr, cam)))
     return gaze, cams
 
 
@@ -183,7 +186,8 @@ def analytic_pixels(config: RenderConfig, eye_points_m, cams, true_display: Disp
         if off.any():
             q[off] = np.nan
         disp[i] = q
-        g = _hom(q) @ display_to_camera_homography(scr, cam).T
+        Hm = cam.display_homography if cam.display_homography is not None else display_to_camera_homography(scr, cam)
+        g = _hom(q) @ Hm.T
         over[i] = g[:, :2] / g[:, 2:3]
     return phys, disp, over
 
@@ -210,8 +214,14 @@ def metrics_from_pixels(cams, phys_px, overlay_px, fixation_m) -> dict:
     phys_px = np.asarray(phys_px, float)
     overlay_px = np.asarray(overlay_px, float)
     n = phys_px.shape[1]
-    # rays of both pixel sets at once, per eye: (2, 2n, 3) -> physical [:, :n], displayed [:, n:]
-    d = np.array([cams[i].directions(np.concatenate([phys_px[i], overlay_px[i]])) for i in range(2)])
+    # rays of both pixel sets of both eyes at once: (2, 2n, 3); physical [:, :n], displayed [:, n:]
+    q = np.concatenate([phys_px, overlay_px], axis=1)
+    K = np.array([c.K for c in cams])
+    R = np.array([c.R_head_cam for c in cams])
+    x = (q[..., 0] - K[:, 0, 2, None]) / K[:, 0, 0, None]
+    y = (q[..., 1] - K[:, 1, 2, None]) / K[:, 1, 1, None]
+    d = x[..., None] * R[:, None, :, 0] + y[..., None] * R[:, None, :, 1] + R[:, None, :, 2]
+    d /= np.sqrt((d * d).sum(-1))[..., None]
     dp, do = d[:, :n], d[:, n:]
     # angle between the rays; atan2(|a x b|, a.b) keeps full precision near zero (arccos does not)
     cx = dp[..., 1] * do[..., 2] - dp[..., 2] * do[..., 1]
@@ -223,11 +233,12 @@ def metrics_from_pixels(cams, phys_px, overlay_px, fixation_m) -> dict:
     verg_p, verg_o = verg[:n], verg[n:]
     N = np.array([c.position_m for c in cams])
     P = np.asarray(fixation_m, float)
-    vfix = (azimuth(P - N[0]) - azimuth(P - N[1])) * RAD_TO_ARCMIN
+    w = P - N
+    vfix = float(np.arctan2(w[0, 0], -w[0, 2]) - np.arctan2(w[1, 0], -w[1, 2])) * RAD_TO_ARCMIN
     ped_p, ped_o = verg_p - vfix, verg_o - vfix
     X = _triangulate(N[0], d[0], N[1], d[1])
     Xp, Xo = X[:n], X[n:]
-    offsets = (overlay_px - phys_px) * np.array([c.arcmin_per_px for c in cams])[:, None, None]
+    offsets = (overlay_px - phys_px) * (RAD_TO_ARCMIN / K[:, 0, 0])[:, None, None]
     return {
         "misalignment_left_arcmin": mis[0],
         "misalignment_right_arcmin": mis[1],

@@ -132,7 +132,9 @@ def render_eye_views(card_scene: CardScene, config, eye_points_m, cams, true_dis
         if roi is not None:
             disp = render_display_roi(card_scene, config.display.screen(e), eye_points_m[i], roi,
                                       supersample=supersample)
-            Hm = display_to_camera_homography(true_display.screen(e), cam)
+            Hm = cam.display_homography
+            if Hm is None:
+                Hm = display_to_camera_homography(true_display.screen(e), cam)
             T = np.array([[1.0, 0, roi[0]], [0, 1.0, roi[1]], [0, 0, 1.0]])
             over = cv2.warpPerspective(disp, Hm @ T, (W, H), flags=cv2.INTER_LINEAR, borderValue=0)
         c = np.clip(transmittance * phys.astype(np.float64) + over, 0, 255).astype(np.uint8)
