@@ -47,6 +47,7 @@ def register(sub):
     sim.add_argument("--seed", type=int, default=0)
     sim.add_argument("--out", required=True, help="CSV to write")
     sim.add_argument("--force", action="store_true")
+    sim.add_argument("--json", action="store_true")
     sim.set_defaults(func=cmd_simulate)
 
     pl = psub.add_parser("plan", help="95 %% CI width of NC against trial count, by simulation")
@@ -240,9 +241,10 @@ def cmd_simulate(args) -> int:
     rows = run_schedule(obs, np.random.default_rng(args.seed))
     text = "extent_px,correct\n" + "".join(f"{e:.4f},{c}\n" for e, c, _ in rows)
     atomic_write_text(args.out, text, force=args.force)
-    print(f"wrote {args.out}: {len(rows)} trials of an observer with NC {obs.nc_m * 1e3:g} mm "
-          f"(75 % at {obs.threshold_px:.2f} px)")
-    return 0
+    out = {"out": args.out, "n_trials": len(rows), "nc_mm": obs.nc_m * 1e3, "threshold_px": obs.threshold_px,
+           "lapse_rate": obs.lapse, "width_px": obs.width_px}
+    return emit(out, args, f"wrote {args.out}: {len(rows)} trials of an observer with NC {obs.nc_m * 1e3:g} mm "
+                           f"(75 % at {obs.threshold_px:.2f} px)")
 
 
 def cmd_plan(args) -> int:
