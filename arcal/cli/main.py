@@ -39,6 +39,11 @@ def main(argv=None) -> int:
     try:
         args = build_parser().parse_args(argv)
         return int(args.func(args) or 0)
+    except BrokenPipeError:  # e.g. `arcal ... --json | head`
+        import os
+
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
     except ArcalError as exc:
         if debug:
             raise
@@ -54,11 +59,6 @@ def main(argv=None) -> int:
         msg = (str(exc).strip().splitlines() or [""])[0]
         print(f"arcal: error: {type(exc).__name__}{where}: {msg} (--debug shows the traceback)", file=sys.stderr)
         return 2
-    except BrokenPipeError:  # e.g. `arcal ... --json | head`
-        import os
-
-        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
-        return 0
     except KeyboardInterrupt:
         print("arcal: interrupted", file=sys.stderr)
         return 130
