@@ -47,6 +47,7 @@ CASES = [
     (["predict", "eyes", "--fixation=0,0,-1m", "--alpha", "5deg"], "--alpha"),
     (["predict", "eyes", "--fixation=a,b,c"], "--fixation"),
     (["predict", "eyes", "--fixation=0,0,-1m", "--nc=-1mm"], "--nc"),
+    (["predict", "eyes", "--fixation", "-0.1,0,-1m", "--nc", "-1mm"], "--nc"),
     (["predict", "disparity", "--fixation=0,0,-1m", "--display-distance", "0m", "--render", "static"], "--display-distance"),
     (["predict", "threshold", "--display-distance", "0.7m", "--render", "static", "--jnd", "nan"], "--jnd"),
     (["predict", "map", "--display-distance", "inf", "--render", "static", "--out", "nodir/x.png"], "--out"),

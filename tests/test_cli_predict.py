@@ -103,3 +103,9 @@ def test_map_and_horopter_write_pngs(tmp_path, capsys):
     rc, _, e = run(["predict", "horopter", "--out", str(h)], capsys)
     assert rc == 0 and h.stat().st_size > 1000
     assert [p.name for p in tmp_path.iterdir()] == sorted(["map.png", "h.png"]) or len(list(tmp_path.iterdir())) == 2
+
+
+def test_negative_values_after_a_space(capsys):
+    """`--fixation -0.1,0,-0.5m` (a space, a leading minus) reads like `--fixation=...`."""
+    rc, out, _ = run(["predict", "eyes", "--fixation", "-0.1,0,-0.5m", "--json"], capsys)
+    assert rc == 0 and json.loads(out)["fixation_m"] == pytest.approx([-0.1, 0, -0.5])
