@@ -1,11 +1,13 @@
 """The real SPAAM data of Itoh & Klinker (../shared/data/itoh-hmd-calibration, MIT licence).
 
-The data are read from the shared folder beside the checkout (CI has it). Where it is absent on a
-user's machine these tests say so plainly; in CI (CI=true) its absence is a failure.
+The data are read from the shared folder beside the checkout (CI has it), or from the folder that
+ARCAL_ITOH_DATA names. Where it is absent these tests fail with a message that says so and where
+to put it: no skip, so that a missing dataset can never pass unnoticed.
 """
 
 import json
 import os
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -15,15 +17,14 @@ from calibration.alignments import read_itoh_session
 from calibration.spaam import fit_full, reprojection_rms_px
 from conftest import SHARED
 
-ITOH = SHARED / "data" / "itoh-hmd-calibration"
+ITOH = Path(os.environ.get("ARCAL_ITOH_DATA", SHARED / "data" / "itoh-hmd-calibration"))
 SESSIONS = ["Base"] + [str(i) for i in range(1, 11)]
 
 
 def _need_data():
     if not ITOH.is_dir():
-        if os.environ.get("CI"):
-            pytest.fail(f"the Itoh dataset is missing at {ITOH}: CI must have ../shared")
-        pytest.skip(f"the Itoh SPAAM dataset is not on this machine (expected at {ITOH})")
+        pytest.fail(f"the Itoh SPAAM dataset is not on this machine: expected it at {ITOH} "
+                    "(../shared/data/itoh-hmd-calibration beside the checkout, or set ARCAL_ITOH_DATA)")
 
 
 @pytest.mark.parametrize("session", SESSIONS)
