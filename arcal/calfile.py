@@ -31,7 +31,7 @@ from arcal.display import Display, VirtualScreen
 from arcal.errors import ArcalValueError, ArcalWarning, InputError
 from arcal.io import atomic_write_json, current_path, final_path, read_input_text, require_input_file
 
-__all__ = ["tool_version", "provenance", "load_display", "display_to_dict", "load_calibration", "read_json",
+__all__ = ["sha256_file", "tool_version", "provenance", "load_display", "display_to_dict", "load_calibration", "read_json",
            "calibration_record", "write_calibration", "display_record", "write_display", "check_provenance",
            "CALIBRATION_VERSION", "DISPLAY_VERSION"]
 
@@ -62,6 +62,11 @@ def provenance(**inputs) -> dict:
         p = Path(path)
         out[name] = {"path": str(final_path(p)), "sha256": _dir_sha256(p) if p.is_dir() else _sha256(p)}
     return {"arcal_version": tool_version(), "inputs": out}
+
+
+def sha256_file(path) -> str:
+    """The SHA-256 that :func:`provenance` records for an input file."""
+    return _sha256(Path(path))
 
 
 def _sha256(p: Path) -> str:

@@ -16,7 +16,7 @@ __all__ = [
     "Range", "IPD_M", "NC_M", "ALPHA_RAD", "DISPLAY_DISTANCE_M", "SCREEN_SEPARATION_M", "DIAGONAL_FOV_RAD",
     "PIXEL_PITCH_M", "PIXEL_ANGLE_RAD", "SCREEN_SIZE_PX", "FOCAL_PX", "CAMERA_SIZE_PX", "EYE_OFFSET_M",
     "HEADSET_OFFSET_M", "HEADSET_ROTATION_RAD", "SCALE_FACTOR", "ALIGNMENT_NOISE_PX", "ALIGNMENT_DEPTH_M",
-    "ALIGNMENTS_PER_EYE", "INTRINSICS_IMAGES", "EYEBOX_OFFSET_M", "TARGET_DISTANCE_M", "POINT_DISTANCE_M",
+    "ALIGNMENTS_PER_EYE", "INTRINSICS_IMAGES", "EYEBOX_OFFSET_M", "EYE_POSITION_M", "TARGET_DISTANCE_M", "POINT_DISTANCE_M",
     "MAX_INPUT_BYTES", "MAX_CSV_FIELD_BYTES", "MAX_CSV_ROWS", "ALL",
 ]
 
@@ -100,6 +100,9 @@ ALIGNMENT_NOISE_PX = Range("an alignment noise", 0.0, 100.0, "px")
 ALIGNMENT_DEPTH_M = Range("an alignment depth", 0.05, 100.0, "m")
 ALIGNMENTS_PER_EYE = Range("a number of alignments per eye", 1, 10000, "")
 INTRINSICS_IMAGES = Range("a number of intrinsics images", 1, 500, "")
+#: where a user's eyes sit relative to the headset's design eye point (eye relief and eyebox position)
+EYE_POSITION_M = Range("the eyes' position relative to the design eye point", -0.02, 0.02, "m", 1e3, "mm",
+                       "did you mean mm?")
 EYEBOX_OFFSET_M = Range("a camera position in the eyebox", -0.1, 0.1, "m", 1e3, "mm", "did you mean mm?")
 TARGET_DISTANCE_M = Range("a target depth", 0.1, 20.0, "m")
 #: a physical point of a SPAAM alignment or a scene, distance from the headset

@@ -22,6 +22,7 @@ from arcal.units import parse_angle_rad, parse_angles_rad, parse_distance_m, par
 from arcal.viewer import StereoViewer
 
 __all__ = ["HeadsetProfile", "UserProfile", "StationProfile", "load_headset", "load_user", "load_station",
+           "headset_from_dict", "user_from_dict",
            "data_dir", "resolve_profile"]
 
 
@@ -168,6 +169,15 @@ class HeadsetProfile:
                              "data/headsets/hololens1.toml)", source=self.source or None, field="tolerance")
         return replace(self, name=f"{self.name}#unit{int(unit)}", **draw_departures(tol, seed, unit))
 
+    def as_dict(self) -> dict:
+        """What truth.json records of the unit (rebuilt by :func:`headset_from_dict`; no tolerance)."""
+        return {"name": self.name, "width_px": self.width_px, "height_px": self.height_px,
+                "diagonal_fov_rad": self.diagonal_fov_rad, "distance_m": self.distance_m,
+                "separation_m": self.separation_m, "distance_scale": self.distance_scale,
+                "pitch_scale": self.pitch_scale, "separation_offset_m": self.separation_offset_m,
+                "offsets_m": [list(map(float, o)) for o in self.offsets_m],
+                "rotations_rad": [list(map(float, o)) for o in self.rotations_rad], "source": self.source}
+
     def nominal_display(self) -> Display:
         """The datasheet display: two screens facing the viewer at the nominal distance."""
         return Display.symmetric(distance_m=self.distance_m, separation_m=self.separation_m, width_px=self.width_px,
@@ -189,14 +199,82 @@ class HeadsetProfile:
 
 @dataclass(frozen=True)
 class UserProfile:
+    """A user's eyes (IPD, nc, alpha), the device's IPD setting for them, and where the eyes sit in
+    the headset: ``eye_position_m``, the midpoint of the two centres of rotation's straight-ahead
+    no-parallax points relative to the headset's design eye point (headset frame, m; +z: eye relief
+    larger than designed, farther from the display). Zero: seated exactly at the design eye point."""
+
     name: str
     ipd_m: float
     model: EyeModel
     ipd_setting_m: float
     source: str = ""
+    eye_position_m: tuple = (0.0, 0.0, 0.0)
 
     def viewer(self) -> StereoViewer:
-        return StereoViewer.from_ipd(self.ipd_m, self.model)
+        """The user's true eyes in the headset frame (design eye point at the origin)."""
+        v = StereoViewer.from_ipd(self.ipd_m, self.model)
+        off = np.asarray(self.eye_position_m, float)
+        if not off.any():
+            return v
+        return StereoViewer(v.centers_m + off, v.models)
+
+    def as_dict(self) -> dict:
+        """What truth.json records of the user (rebuilt by :func:`user_from_dict`)."""
+        return {"name": self.name, "ipd_m": self.ipd_m, "nc_m": self.model.nc_m,
+                "alpha_nasal_rad": self.model.alpha_nasal_rad, "alpha_inferior_rad": self.model.alpha_inferior_rad,
+                "ipd_setting_m": self.ipd_setting_m, "eye_position_m": list(map(float, self.eye_position_m)),
+                "source": self.source}
+
+
+def headset_from_dict(d: dict, *, source: str = "", field: str = "headset_profile") -> HeadsetProfile:
+    """A :class:`HeadsetProfile` (one unit) from :meth:`HeadsetProfile.as_dict` (truth.json), checked."""
+    try:
+        W = int(limits.SCREEN_SIZE_PX.check(int(d["width_px"]), source=source, field=f"{field}.width_px"))
+        H = int(limits.SCREEN_SIZE_PX.check(int(d["height_px"]), source=source, field=f"{field}.height_px"))
+        fov = limits.DIAGONAL_FOV_RAD.check(float(d["diagonal_fov_rad"]), source=source, field=f"{field}.diagonal_fov_rad")
+        dist = limits.DISPLAY_DISTANCE_M.check(float(d["distance_m"]), source=source, field=f"{field}.distance_m")
+        sep = limits.SCREEN_SEPARATION_M.check(float(d["separation_m"]), source=source, field=f"{field}.separation_m")
+        offs, rots = [], []
+        for i in range(2):
+            o = np.array([float(x) for x in d["offsets_m"][i]])
+            r = np.array([float(x) for x in d["rotations_rad"][i]])
+            if o.shape != (3,) or r.shape != (3,):
+                raise InputError("needs two triples", source=source or None, field=f"{field}.offsets_m")
+            limits.HEADSET_OFFSET_M.check_all(o, source=source, field=f"{field}.offsets_m")
+            limits.HEADSET_ROTATION_RAD.check_all(r, source=source, field=f"{field}.rotations_rad")
+            offs.append(o)
+            rots.append(r)
+        return HeadsetProfile(
+            str(d["name"]), W, H, fov, dist, sep,
+            distance_scale=limits.SCALE_FACTOR.check(float(d["distance_scale"]), source=source, field=f"{field}.distance_scale"),
+            pitch_scale=limits.SCALE_FACTOR.check(float(d["pitch_scale"]), source=source, field=f"{field}.pitch_scale"),
+            separation_offset_m=limits.HEADSET_OFFSET_M.check(float(d["separation_offset_m"]), source=source,
+                                                              field=f"{field}.separation_offset_m"),
+            offsets_m=tuple(offs), rotations_rad=tuple(rots), source=str(d.get("source", "")))
+    except KeyError as exc:
+        raise InputError("is missing", source=source or None, field=f"{field}.{exc.args[0]}") from None
+    except (TypeError, ValueError, IndexError) as exc:
+        raise InputError(f"is not a valid value ({exc})", source=source or None, field=field) from None
+
+
+def user_from_dict(d: dict, *, source: str = "", field: str = "user_profile") -> UserProfile:
+    """A :class:`UserProfile` from :meth:`UserProfile.as_dict` (truth.json), every value checked."""
+    try:
+        ipd = limits.IPD_M.check(float(d["ipd_m"]), source=source, field=f"{field}.ipd_m")
+        nc = limits.NC_M.check(float(d["nc_m"]), source=source, field=f"{field}.nc_m")
+        alpha = (float(d["alpha_nasal_rad"]), float(d["alpha_inferior_rad"]))
+        limits.ALPHA_RAD.check_all(alpha, source=source, field=f"{field}.alpha_nasal_rad")
+        setting = limits.IPD_M.check(float(d["ipd_setting_m"]), source=source, field=f"{field}.ipd_setting_m")
+        pos = [float(x) for x in d.get("eye_position_m", (0.0, 0.0, 0.0))]
+        if len(pos) != 3:
+            raise InputError("needs 3 values", source=source or None, field=f"{field}.eye_position_m")
+        limits.EYE_POSITION_M.check_all(pos, source=source, field=f"{field}.eye_position_m")
+        return UserProfile(str(d["name"]), ipd, EyeModel(nc, *alpha), setting, str(d.get("source", "")), tuple(pos))
+    except KeyError as exc:
+        raise InputError("is missing", source=source or None, field=f"{field}.{exc.args[0]}") from None
+    except (TypeError, ValueError) as exc:
+        raise InputError(f"is not a number ({exc})", source=source or None, field=field) from None
 
 
 @dataclass(frozen=True)
@@ -221,6 +299,11 @@ class StationProfile:
     camera_roll_rad: float = 0.0
     pose_position_sd_m: float = 0.0
     pose_rotation_sd_rad: float = 0.0
+    #: where a user sits when the profile does not say (``[seating]``): 1-sd per head axis (m) of
+    #: the eyes' position about the design eye point, and of a re-worn headset's slip between the
+    #: SPAAM session and use
+    seating_sd_m: tuple = (0.0, 0.0, 0.0)
+    slip_sd_m: float = 0.0
 
     @property
     def K(self) -> np.ndarray:
@@ -286,7 +369,7 @@ def _tolerance(table: dict, source: str):
 def load_user(name_or_path: str) -> UserProfile:
     p = resolve_profile(name_or_path, "users")
     r = _Reader(read_toml(p), str(p))
-    r.check_keys({"name", "description", "ipd", "nc", "alpha", "device"})
+    r.check_keys({"name", "description", "ipd", "nc", "alpha", "device", "eye_position"})
     src = str(p)
     ipd = limits.IPD_M.check(r.get("ipd", _length), source=src, field="ipd")
     nc = limits.NC_M.check(r.get("nc", _length, 7.29e-3), source=src, field="nc")
@@ -295,13 +378,16 @@ def load_user(name_or_path: str) -> UserProfile:
     dev = r.sub("device")
     dev.check_keys({"ipd_setting"})
     setting = limits.IPD_M.check(dev.get("ipd_setting", _length, ipd), source=src, field="device.ipd_setting")
-    return UserProfile(str(r.t.get("name", p.stem)), ipd, EyeModel(nc, alpha[0], alpha[1]), setting, str(p))
+    pos = r.get("eye_position", lambda v: parse_vector_m(str(v), name="value"), np.zeros(3))
+    limits.EYE_POSITION_M.check_all(pos, source=src, field="eye_position")
+    return UserProfile(str(r.t.get("name", p.stem)), ipd, EyeModel(nc, alpha[0], alpha[1]), setting, str(p),
+                       tuple(float(x) for x in pos))
 
 
 def load_station(name_or_path: str = "default") -> StationProfile:
     p = resolve_profile(name_or_path, "stations")
     r = _Reader(read_toml(p), str(p))
-    r.check_keys({"name", "camera", "intrinsics", "display_measurement", "spaam"})
+    r.check_keys({"name", "camera", "intrinsics", "display_measurement", "spaam", "seating"})
     c, i, dm, s = r.sub("camera", required=True), r.sub("intrinsics"), r.sub("display_measurement"), r.sub("spaam")
     src = str(p)
     # every value checked against arcal.limits before the simulation's loops depend on it
@@ -339,6 +425,14 @@ def load_station(name_or_path: str = "default") -> StationProfile:
     if not (0.0 <= rot_sd <= math.radians(0.5)):
         raise InputError(f"{math.degrees(rot_sd):g} deg (expected 0 to 0.5 deg)", source=src,
                          field="display_measurement.pose_rotation_sd")
+    seat = r.sub("seating")
+    seat.check_keys({"eye_position_sd", "slip_sd"})
+    seat_sd = tuple(float(x) for x in seat.get("eye_position_sd", _vector, np.zeros(3)))
+    if not all(0.0 <= x <= 0.01 for x in seat_sd):
+        raise InputError("expected 0 to 10 mm per axis", source=src, field="seating.eye_position_sd")
+    slip_sd = seat.get("slip_sd", _length, 0.0)
+    if not (0.0 <= slip_sd <= 0.005):
+        raise InputError(f"{slip_sd * 1e3:g} mm (expected 0 to 5 mm)", source=src, field="seating.slip_sd")
     noise = limits.ALIGNMENT_NOISE_PX.check(s.get("noise_px", _number, 2.0), source=src, field="spaam.noise_px")
     depths = s.get("depths", lambda v: np.array([parse_length_m(str(x), name="value") for x in _list(v)]),
                    np.array([0.5, 1.0, 1.5, 2.0]))
@@ -364,5 +458,7 @@ def load_station(name_or_path: str = "default") -> StationProfile:
         camera_roll_rad=float(roll),
         pose_position_sd_m=float(pos_sd),
         pose_rotation_sd_rad=float(rot_sd),
+        seating_sd_m=seat_sd,
+        slip_sd_m=float(slip_sd),
         source=src,
     )

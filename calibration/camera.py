@@ -41,7 +41,7 @@ import numpy as np
 
 from arcal.errors import DegenerateError, InputError
 
-__all__ = ["CameraCalibration", "calibrate_camera", "calibrate_observations", "check_lensmodel", "LENSMODELS",
+__all__ = ["CameraCalibration", "calibrate_camera", "intrinsics_covariance", "calibrate_observations", "check_lensmodel", "LENSMODELS",
            "load_cameramodel", "captured_c_stderr", "calibration_png"]
 
 
@@ -292,6 +292,36 @@ def _nowarp_from(start, obs_inliers):
                do_apply_outlier_rejection=False, do_apply_regularization=False)
     stats = mrcal.optimize(**inp)
     return inp, stats
+
+
+def intrinsics_covariance(model) -> np.ndarray | None:
+    """Covariance (n, n) of a camera model's intrinsics (mrcal's unpacked units: pixels for fx, fy,
+    cx, cy; the lens model's own for the rest), from its calibration: mrcal's propagation of the
+    observed-pixel noise through the solve (its ``projection_uncertainty`` machinery,
+    ``_propagate_calibration_uncertainty``; the board poses and the warp are marginalised).
+
+    This is what a rig-posed camera needs and mrcal's projection uncertainty leaves out: that one
+    is for a point fixed in the calibration boards' frame, so a principal-point error that the
+    boards' poses absorb (a rotation of the camera frame) does not show in it. Measured on the
+    simulated station: projection uncertainty 0.04 px at the centre, principal point off by
+    0.26-0.66 px with this covariance's sd 0.28-0.43 px. None where the model carries no
+    optimisation inputs (a model written without them) or the intrinsics were not optimised."""
+    import mrcal
+    from mrcal.model_analysis import _propagate_calibration_uncertainty
+
+    oi = model.optimization_inputs()
+    if oi is None:
+        return None
+    icam = model.icam_intrinsics()
+    i0 = mrcal.state_index_intrinsics(icam, **oi)
+    if i0 is None or not (oi.get("do_optimize_intrinsics_core") and oi.get("do_optimize_intrinsics_distortions", True)):
+        return None
+    n = mrcal.lensmodel_num_params(oi["lensmodel"])
+    nstate = mrcal.num_states(**oi)
+    dF = np.zeros((n, nstate))
+    dF[np.arange(n), i0 + np.arange(n)] = 1.0
+    cov = np.asarray(_propagate_calibration_uncertainty("covariance", dF_dbunpacked=dF, optimization_inputs=oi))
+    return 0.5 * (cov + cov.T)
 
 
 def _uncertainty(model, size_px, distance_m):

@@ -47,7 +47,7 @@ from arcal.errors import InputError
 from arcal.tabular import read_text, require_file
 from targets.charuco import CharucoBoard, DisplayPattern
 
-__all__ = ["DisplayView", "Capture", "load_capture", "read_image", "image_size_px", "MAX_IMAGE_PIXELS",
+__all__ = ["DisplayView", "Capture", "load_capture", "capture_profiles", "read_image", "image_size_px", "MAX_IMAGE_PIXELS",
            "safe_relpath", "manifest_template", "write_manifest_json", "MANIFEST_VERSIONS", "TYPE_TAG"]
 
 MAX_IMAGE_PIXELS = 64 * 1024 * 1024
@@ -335,6 +335,29 @@ def load_capture(folder, *, allow_missing_poses: bool = False) -> Capture:
     if intr and board is None:
         raise InputError("intrinsics images need targets.intrinsics_board", source=src, field="targets")
     return Capture(folder, cam, disp, cboard, pattern, intr, views, al, m, version, board, mpath)
+
+
+def capture_profiles(capture: Capture) -> dict | None:
+    """The headset and user profiles a simulated capture came from (manifest ``profiles``: ``headset``,
+    ``headset_source``, ``user``, ``user_source``, ``unit_drawn``), checked; None where the manifest
+    has none (a real rig's)."""
+    prof = capture.manifest.get("profiles")
+    if prof is None:
+        return None
+    src = str(capture.manifest_path or capture.folder)
+    if not isinstance(prof, dict):
+        raise InputError("must be an object", source=src, field="profiles")
+    out = {}
+    for k in ("headset", "headset_source", "user", "user_source"):
+        v = prof.get(k, "")
+        if not isinstance(v, str) or len(v) > 4096:
+            raise InputError("must be a string", source=src, field=f"profiles.{k}")
+        out[k] = v
+    drawn = prof.get("unit_drawn", False)
+    if not isinstance(drawn, bool):
+        raise InputError("must be true or false", source=src, field="profiles.unit_drawn")
+    out["unit_drawn"] = drawn
+    return out
 
 
 def manifest_template(*, camera_size_px=None, display_size_px=None, board_toml: str | None = None) -> str:

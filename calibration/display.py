@@ -15,8 +15,15 @@ display distance d, from a calibrated camera at two or more positions in the eye
    of d's, and it enters through the prior.
 5. Uncertainty: the whitened problem's covariance ``(J^T J)^-1`` (pixel residuals over their
    measured sd, which includes the detector's per-corner bias; pose priors over their sd), scaled
-   by the reduced chi-square where that exceeds 1, propagated to d. Not included: the intrinsics'
-   uncertainty (a focal-length error scales d by the same fraction: mrcal's is ~0.01 % here).
+   by the reduced chi-square where that exceeds 1, propagated to d.
+6. The station camera's intrinsics are uncertain too (:func:`calibration.camera.intrinsics_covariance`:
+   mrcal's covariance of the model's parameters, noise of the intrinsics images propagated). It is
+   a systematic term, shared by every view and by both eyes: a principal point off by 0.4 px turns
+   every ray by 0.02 deg, which moves a screen 2 m away ~0.7 mm sideways whatever the number of
+   views. It is carried linearly: the fit's sensitivity to the intrinsics
+   ``S = -(J^T J)^-1 J^T dr/dintrinsics`` (whitened, at the solution) gives ``S Sigma S^T`` per eye and
+   ``S_left Sigma S_right^T`` between the eyes (``DisplayMeasurement.cross_covariance``), which
+   the display distance's sd and SPAAM's IPD use.
 """
 
 from __future__ import annotations
@@ -50,6 +57,14 @@ class ScreenFit:
     #: (7, 7) covariance of the screen: centre (3, m), a rotation vector applied before R_head_screen
     #: (3, rad), log pitch (1); total (noise and the rig's pose uncertainty)
     covariance: np.ndarray | None = None
+    #: (7, n) sensitivity of those 7 parameters to the camera model's n intrinsics (None: not
+    #: propagated); the intrinsics' share of ``covariance`` is ``S Sigma S^T``
+    intrinsics_sensitivity: np.ndarray | None = None
+    #: (7,) sd of the 7 parameters due to the intrinsics alone (the error budget's line)
+    intrinsics_sd: np.ndarray | None = None
+    intrinsics_distance_sd_m: float | None = None
+    #: d(distance)/d(7 parameters), for the distance's covariance between the eyes
+    distance_gradient: np.ndarray | None = None
 
     def as_dict(self) -> dict:
         s = self.screen
@@ -60,6 +75,9 @@ class ScreenFit:
                "condition_number": self.condition_number}
         if self.covariance is not None:
             out["screen_covariance"] = self.covariance
+        if self.intrinsics_sd is not None:
+            out["intrinsics_share"] = {"center_sd_m": self.intrinsics_sd[:3], "rotation_sd_rad": self.intrinsics_sd[3:6],
+                                       "log_pitch_sd": self.intrinsics_sd[6], "distance_sd_m": self.intrinsics_distance_sd_m}
         return out
 
     def draw_screens(self, n: int, rng) -> list[VirtualScreen]:
@@ -85,7 +103,8 @@ def _intersect_rays(origins, dirs):
     return np.linalg.solve(A, b)
 
 
-def fit_screen(eye: str, views, model, display_px_by_id: np.ndarray, size_px) -> ScreenFit:
+def fit_screen(eye: str, views, model, display_px_by_id: np.ndarray, size_px, *,
+               intrinsics_cov: np.ndarray | None = None) -> ScreenFit:
     """Fit one eye's virtual screen.
 
     Parameters
@@ -95,6 +114,8 @@ def fit_screen(eye: str, views, model, display_px_by_id: np.ndarray, size_px) ->
     model : mrcal.cameramodel of the station camera
     display_px_by_id : (n, 2) display pixel (OpenCV) of each pattern corner id
     size_px : (width, height) of the display
+    intrinsics_cov : (n, n) covariance of the model's intrinsics (:func:`calibration.camera.intrinsics_covariance`),
+        propagated into the screen's covariance; None leaves that term out
     """
     import mrcal
 
@@ -142,7 +163,7 @@ def fit_screen(eye: str, views, model, display_px_by_id: np.ndarray, size_px) ->
         R = Rotation.from_rotvec(p[3:6]).as_matrix() @ R0
         return p[:3], R, pitch0 * math.exp(p[6])
 
-    def pixel_resid(p, poses=None):
+    def pixel_resid(p, poses=None, intr=intr):
         c, R, pitch = unpack(p)
         out = []
         for k, (ids, q, Rc, pos) in enumerate(obs):
@@ -166,8 +187,8 @@ def fit_screen(eye: str, views, model, display_px_by_id: np.ndarray, size_px) ->
     if with_poses:  # (rotation, translation) sd per view; a view without a stated sd is held fixed
         sig = np.concatenate([[max(r, 1e-9)] * 3 + [max(p, 1e-9)] * 3 for p, r in stated])
 
-        def resid(p):
-            return np.r_[pixel_resid(p[:7], p[7:]) / sigma_px, p[7:] / sig]
+        def resid(p, intr=intr):
+            return np.r_[pixel_resid(p[:7], p[7:], intr) / sigma_px, p[7:] / sig]
 
         sol = least_squares(resid, np.r_[sol.x, np.zeros(6 * nv)], method="lm", x_scale=np.r_[xs, sig],
                             xtol=1e-15, ftol=1e-15)
@@ -179,6 +200,9 @@ def fit_screen(eye: str, views, model, display_px_by_id: np.ndarray, size_px) ->
         fun_px = sol.fun
         J = sol.jac / sigma_px
         chi2 = 1.0
+
+        def resid(p, intr=intr):
+            return pixel_resid(p, None, intr) / sigma_px
     JtJ = J.T @ J
     try:
         cov = np.linalg.inv(JtJ) * max(chi2, 1.0)
@@ -193,19 +217,47 @@ def fit_screen(eye: str, views, model, display_px_by_id: np.ndarray, size_px) ->
 
     g = np.zeros(len(sol.x))
     g[:7] = [(dist(sol.x[:7] + e) - dist(sol.x[:7] - e)) / (2 * 1e-7) for e in np.eye(7) * 1e-7]
-    d_sd = math.sqrt(max(g @ cov @ g, 0.0))
+    cov7 = cov[:7, :7].copy()
+    S = S_sd = d_int_sd = None
+    if intrinsics_cov is not None:
+        # 6. the intrinsics' systematic term, linearly: dp = -(J^T J)^-1 J^T dr/dintrinsics
+        intr0 = np.asarray(intr, float)
+        Jint = np.empty((len(sol.fun), len(intr0)))
+        for j in range(len(intr0)):
+            h = 1e-6 * max(abs(intr0[j]), 1e-2)
+            ip, im = intr0.copy(), intr0.copy()
+            ip[j] += h
+            im[j] -= h
+            Jint[:, j] = (resid(sol.x, ip) - resid(sol.x, im)) / (2 * h)
+        S = -np.linalg.solve(JtJ, J.T @ Jint)[:7]
+        Sig_int = np.asarray(intrinsics_cov, float)
+        term = S @ Sig_int @ S.T
+        cov7 = cov7 + term
+        S_sd = np.sqrt(np.clip(np.diag(term), 0.0, None))
+        d_int_sd = math.sqrt(max(g[:7] @ term @ g[:7], 0.0))
+    d_sd = math.sqrt(max(g @ cov @ g + (d_int_sd or 0.0) ** 2, 0.0))
     screen = VirtualScreen(c, R, int(W), int(H), pitch)
     # the screen's covariance about the solution: the rotation vector's perturbation applied before R
     # (for the small seed correction x[3:6], left-multiplying is its first-order equivalent)
-    return ScreenFit(eye, screen, dist(sol.x[:7]), d_sd, np.sqrt(np.diag(cov)[:3]), pitch * math.sqrt(cov[6, 6]),
+    return ScreenFit(eye, screen, dist(sol.x[:7]), d_sd, np.sqrt(np.diag(cov7)[:3]), pitch * math.sqrt(cov7[6, 6]),
                      float(np.sqrt(np.mean(fun_px.reshape(-1, 2) ** 2) * 2)), len(views), int(n // 2), cond,
-                     cov[:7, :7].copy())
+                     cov7, S, S_sd, d_int_sd, g[:7].copy())
 
 
 @dataclass(frozen=True)
 class DisplayMeasurement:
     left: ScreenFit
     right: ScreenFit
+    #: (7, 7) covariance between the left screen's 7 parameters (rows) and the right's (columns):
+    #: the shared camera intrinsics' term (zero without it)
+    intrinsics_cov: np.ndarray | None = None
+
+    @property
+    def cross_covariance(self) -> np.ndarray:
+        S_l, S_r = self.left.intrinsics_sensitivity, self.right.intrinsics_sensitivity
+        if self.intrinsics_cov is None or S_l is None or S_r is None:
+            return np.zeros((7, 7))
+        return S_l @ self.intrinsics_cov @ S_r.T
 
     @property
     def display(self) -> Display:
@@ -217,16 +269,28 @@ class DisplayMeasurement:
 
     @property
     def distance_sd_m(self) -> float:
-        return math.hypot(self.left.distance_sd_m, self.right.distance_sd_m) / 2
+        """sd of the mean distance; the eyes' distances covary through the shared intrinsics."""
+        cov_lr = 0.0
+        gl, gr = self.left.distance_gradient, self.right.distance_gradient
+        if gl is not None and gr is not None:
+            cov_lr = float(gl @ self.cross_covariance @ gr)
+        var = self.left.distance_sd_m ** 2 + self.right.distance_sd_m ** 2 + 2 * cov_lr
+        return math.sqrt(max(var, 0.0)) / 2
 
     def as_dict(self) -> dict:
-        return {"display_distance_m": self.distance_m, "display_distance_sd_m": self.distance_sd_m,
-                "center_separation_mm": self.display.center_separation_m * 1e3,
-                "eyes": {"left": self.left.as_dict(), "right": self.right.as_dict()}}
+        out = {"display_distance_m": self.distance_m, "display_distance_sd_m": self.distance_sd_m,
+               "center_separation_mm": self.display.center_separation_m * 1e3,
+               "eyes": {"left": self.left.as_dict(), "right": self.right.as_dict()}}
+        if self.intrinsics_cov is not None:
+            out["screen_cross_covariance"] = self.cross_covariance
+        return out
 
 
-def measure_display(capture, model, *, progress=None) -> DisplayMeasurement:
-    """Detect the pattern in every display view of a capture and fit both screens."""
+def measure_display(capture, model, *, progress=None, propagate_intrinsics: bool = True) -> DisplayMeasurement:
+    """Detect the pattern in every display view of a capture and fit both screens; the camera's
+    intrinsics uncertainty is propagated where the model carries its calibration
+    (``propagate_intrinsics``)."""
+    from calibration.camera import intrinsics_covariance
     from calibration.capture import read_image
     from targets.charuco import detect_charuco
 
@@ -241,5 +305,6 @@ def measure_display(capture, model, *, progress=None) -> DisplayMeasurement:
         det = detect_charuco(img, board, source=str(v.image))
         per_eye[v.eye].append((det.ids, det.corners_px, v.R_head_cam, v.camera_position_m, v.camera_position_sd_m,
                                v.camera_rotation_sd_rad))
-    fits = [fit_screen(e, per_eye[e], model, by_id, capture.display_size_px) for e in EYES]
-    return DisplayMeasurement(*fits)
+    Sig = intrinsics_covariance(model) if propagate_intrinsics else None
+    fits = [fit_screen(e, per_eye[e], model, by_id, capture.display_size_px, intrinsics_cov=Sig) for e in EYES]
+    return DisplayMeasurement(*fits, intrinsics_cov=Sig)

@@ -9,7 +9,10 @@ from the display fit's covariance (Monte Carlo, seeded), and added to the fit's 
 (independent sources: the alignments' noise and the station's measurement). The IPD's uncertainty
 comes the same way. The propagation is linear: each screen parameter is perturbed by a small step,
 the same model refitted (7 refits per eye), and the Jacobian carries the display covariance into C
-(``J Sigma J^T``); the screens of the two eyes are fitted separately, so their terms add.
+(``J Sigma J^T``). The two screens' errors are correlated through the station camera's intrinsics
+(one camera measured both): the display's cross-covariance carries that, so the IPD's display
+term is ``var(x_R) + var(x_L) - 2 cov(x_L, x_R)`` (a common sideways shift of both screens
+moves both centres alike and leaves the IPD).
 
 The ``full`` model (a DLT) does not use the display: its uncertainty is the fit's own.
 """
@@ -26,11 +29,13 @@ __all__ = ["total_spaam_uncertainty", "screen_fits_from_display_record", "add_to
 _STEPS = np.array([1e-4, 1e-4, 1e-4, 1e-5, 1e-5, 1e-5, 1e-5])
 
 
-def total_spaam_uncertainty(sets: dict, fits: dict, screen_fits: dict | None, eye_model) -> dict:
+def total_spaam_uncertainty(sets: dict, fits: dict, screen_fits: dict | None, eye_model, *,
+                            cross_covariance=None) -> dict:
     """Per eye ``rotation_center_sd_m`` (3) and ``rotation_center_cov_m2`` (3x3), and ``ipd_sd_mm``,
     total: the fit's noise covariance (diagonal, from ``eye_position_sd_m``) plus the display's
     contribution. ``sets``: eye -> Alignments; ``fits``: eye -> SpaamFit; ``screen_fits``: eye ->
-    :class:`calibration.display.ScreenFit` (with its covariance) or None (no display term).
+    :class:`calibration.display.ScreenFit` (with its covariance) or None (no display term);
+    ``cross_covariance``: (7, 7) covariance of the left screen's parameters with the right's.
     Returns also ``display_term``: the display's share of each sd, for the error budget."""
     from calibration.spaam import fit_model, rotation_center_estimate
 
@@ -39,6 +44,7 @@ def total_spaam_uncertainty(sets: dict, fits: dict, screen_fits: dict | None, ey
     uses_display = screen_fits is not None and all(fits[e].model != "full" for e in EYES)
     disp_cov = {e: np.zeros((3, 3)) for e in EYES}
     ipd_disp_var = 0.0
+    Js = {}
     if uses_display:
         for e in EYES:
             sf = screen_fits[e]
@@ -54,12 +60,20 @@ def total_spaam_uncertainty(sets: dict, fits: dict, screen_fits: dict | None, ey
                       for sgn in (1.0, -1.0)]
                 J[:, j] = (Cp[0] - Cp[1]) / (2 * _STEPS[j])
             disp_cov[e] = J @ np.asarray(cov, float) @ J.T
-        # the IPD is the x separation of the eyes' N(0) = C + n0: its display part adds per eye
-        ipd_disp_var = float(disp_cov["left"][0, 0] + disp_cov["right"][0, 0])
+            Js[e] = J
+        # the IPD is the x separation of the eyes' N(0) = C + n0 (right minus left)
+        cross = 0.0
+        if cross_covariance is not None and len(Js) == 2:
+            cross = float((Js["left"] @ np.asarray(cross_covariance, float) @ Js["right"].T)[0, 0])
+        ipd_disp_var = max(float(disp_cov["left"][0, 0] + disp_cov["right"][0, 0] - 2 * cross), 0.0)
     out = {"eyes": {}, "display_term": {}}
     for e in EYES:
         cov = noise[e] + disp_cov[e]
-        out["eyes"][e] = {"rotation_center_sd_m": np.sqrt(np.diag(cov)), "rotation_center_cov_m2": cov}
+        out["eyes"][e] = {"rotation_center_sd_m": np.sqrt(np.diag(cov)), "rotation_center_cov_m2": cov,
+                          "rotation_center_noise_cov_m2": noise[e]}
+        if e in Js:  # C's first-order response to the screen's 7 parameters: predictions draw C and the
+            # screen together (a screen off sideways moves the centre fitted through it alike)
+            out["eyes"][e]["rotation_center_display_jacobian"] = Js[e]
         out["display_term"][e] = np.sqrt(np.diag(disp_cov[e]))
     # the IPD (N separation at straight-ahead gaze) moves with the eyes' x: noise independent per eye
     ipd_noise_var = float(noise["left"][0, 0] + noise["right"][0, 0])
@@ -77,26 +91,33 @@ class _ScreenWithCovariance:
         self.screen, self.covariance = screen, covariance
 
 
-def screen_fits_from_display_record(record: dict, screens: dict) -> dict | None:
-    """The screens of a ``display.json`` with their covariances (``eyes.<eye>.screen_covariance``), or
-    None where the file has none (files written before the error budget)."""
+def screen_fits_from_display_record(record: dict, screens: dict):
+    """The screens of a ``display.json`` with their covariances (``eyes.<eye>.screen_covariance``) and
+    the cross-covariance between the eyes (``screen_cross_covariance``, or None): ``(fits, cross)``;
+    ``(None, None)`` where the file has no covariances (files written before the error budget)."""
     out = {}
     for e, scr in screens.items():
         cov = (record.get("eyes", {}).get(e) or {}).get("screen_covariance")
         if cov is None:
-            return None
+            return None, None
         cov = np.asarray(cov, float)
         if cov.shape != (7, 7) or not np.all(np.isfinite(cov)):
-            return None
+            return None, None
         out[e] = _ScreenWithCovariance(scr, cov)
-    return out
+    cross = record.get("screen_cross_covariance")
+    if cross is not None:
+        cross = np.asarray(cross, float)
+        if cross.shape != (7, 7) or not np.all(np.isfinite(cross)):
+            cross = None
+    return out, cross
 
 
-def add_total_uncertainty(result: dict, sets: dict, fits: dict, screen_fits: dict | None, eye_model) -> dict:
+def add_total_uncertainty(result: dict, sets: dict, fits: dict, screen_fits: dict | None, eye_model, *,
+                          cross_covariance=None) -> dict:
     """Write the total uncertainty into a SPAAM result (the dict ``calfile.calibration_record``
     takes): per eye ``rotation_center_sd_m``, ``rotation_center_cov_m2``, ``rotation_center_display_sd_m``;
     ``ipd_sd_mm``, ``ipd_display_sd_mm``; ``display_covariance`` where the display has one. Returns it."""
-    unc = total_spaam_uncertainty(sets, fits, screen_fits, eye_model)
+    unc = total_spaam_uncertainty(sets, fits, screen_fits, eye_model, cross_covariance=cross_covariance)
     for e in EYES:
         result["eyes"][e].update(unc["eyes"][e])
         result["eyes"][e]["rotation_center_display_sd_m"] = unc["display_term"][e]
@@ -104,4 +125,6 @@ def add_total_uncertainty(result: dict, sets: dict, fits: dict, screen_fits: dic
     result["ipd_display_sd_mm"] = unc["ipd_display_term_mm"]
     if screen_fits:
         result["display_covariance"] = {e: screen_fits[e].covariance for e in EYES}
+        if cross_covariance is not None:
+            result["display_cross_covariance"] = np.asarray(cross_covariance, float)
     return result

@@ -11,6 +11,12 @@ the station capture format through its owner (:mod:`calibration.capture`, alignm
   carries (truth.json keeps the true poses);
 - alignments: a simulated user (true IPD, nc, alpha) aligning screen pixels with physical points
   while fixating them, with human alignment noise;
+- where the user sits: the eyes' position about the headset's design eye point (the headset frame's
+  origin, docs/conventions.md) is the user profile's ``eye_position``, or drawn from the station's
+  ``[seating]`` sd when the profile gives none; the headset then slips by a draw of ``slip_sd``
+  (common to both eyes) between the SPAAM session and use. truth.json records both positions:
+  ``user.rotation_centers_m`` are the centres during SPAAM (what the station measures),
+  ``user_profile`` the user as scored (at use, after the slip);
 - ``truth.json``: the ground truth, for tests and reports only.
 """
 
@@ -32,7 +38,7 @@ from rendering.scene import new_scene, textured_quad
 from simulation.users import station_alignments
 from targets.charuco import CharucoBoard, DisplayPattern
 
-__all__ = ["simulate_station", "R_HEAD_CAM_FORWARD", "board_poses"]
+__all__ = ["simulate_station", "seat_user", "R_HEAD_CAM_FORWARD", "board_poses"]
 
 #: zlib level of the capture's PNGs (lossless at any level): 1 writes a 1280 x 960 view in about 21
 #: ms against 31 ms at PIL's default 6 (issue #14; 35 against 50 ms measured on the loaded 2-core machine), for
@@ -70,6 +76,23 @@ def board_poses(n: int, board: CharucoBoard, K, size_px, rng) -> list[np.ndarray
     return poses
 
 
+def seat_user(user: UserProfile, station: StationProfile, seed: int):
+    """``(user during SPAAM, user at use)``: the user seated in the headset (the profile's
+    ``eye_position`` or a draw of the station's ``[seating]`` sd) and then after the headset's slip
+    (a draw of ``slip_sd``, common to both eyes). Draws come from their own stream of ``seed``, so
+    the capture's other draws do not depend on them."""
+    from dataclasses import replace
+
+    rng = np.random.default_rng([int(seed), 11])
+    pos = np.asarray(user.eye_position_m, float)
+    drawn = rng.normal(0.0, 1.0, 3) * np.asarray(station.seating_sd_m, float)
+    if not pos.any():
+        pos = drawn
+    slip = rng.normal(0.0, station.slip_sd_m, 3)
+    return (replace(user, eye_position_m=tuple(map(float, pos))),
+            replace(user, eye_position_m=tuple(map(float, pos + slip))))
+
+
 def _quad_pose_for_screen(screen) -> np.ndarray:
     """Pose (4x4, headset) of a textured quad lying on ``screen``: origin at its top-left outer corner,
     x along the screen's columns, y along its rows."""
@@ -85,6 +108,7 @@ def simulate_station(headset: HeadsetProfile, user: UserProfile, station: Statio
     from PIL import Image
 
     rng = np.random.default_rng(seed)
+    user_spaam, user_use = seat_user(user, station, seed)
     W, H = station.camera_width_px, station.camera_height_px
     K = station.K
     board = CharucoBoard.from_dict(station.board, source=station.source, field="intrinsics.board")
@@ -96,6 +120,8 @@ def simulate_station(headset: HeadsetProfile, user: UserProfile, station: Statio
     manifest = {
         "arcal": "station-capture", "version": 1, "created_by": "arcal station simulate",
         "headset": headset.name, "station": station.name,
+        "profiles": {"headset": headset.name, "headset_source": headset.source, "user": user.name,
+                     "user_source": user.source, "unit_drawn": "#unit" in headset.name},
         "camera": {"width_px": W, "height_px": H},
         "display": {"width_px": headset.width_px, "height_px": headset.height_px},
         "targets": {"intrinsics_board": board.as_dict(), "display_pattern": pattern.as_dict()},
@@ -149,12 +175,20 @@ def simulate_station(headset: HeadsetProfile, user: UserProfile, station: Statio
                 manifest["display_views"].append(view)
                 true_views.append({"image": name, "camera_position_m": pos, "camera_R_head_cam": R_true})
         # 3. SPAAM alignments of the simulated user
-        rows = station_alignments(user, display, station, rng)
+        rows = station_alignments(user_spaam, display, station, rng)
         write_alignments_csv(tmp / "alignments.csv", rows)
         write_manifest_json(tmp, manifest)
-        viewer = user.viewer()
+        viewer = user_spaam.viewer()
         truth = {
             "headset": headset.name, "user_name": user.name, "seed": seed,
+            # the unit and the user (at use) as profiles: what `arcal score --capture` scores against
+            "headset_profile": headset.as_dict(), "user_profile": user_use.as_dict(),
+            # the frames: the headset frame's origin is the design eye point; the eye-centred frame's
+            # origin is the midpoint of the user's straight-ahead no-parallax points, this far from it
+            "frames": {"headset_origin": "design eye point",
+                       "eyes_origin_in_headset_m": list(map(float, user_spaam.eye_position_m)),
+                       "eyes_origin_in_headset_at_use_m": list(map(float, user_use.eye_position_m)),
+                       "slip_m": list(map(float, np.subtract(user_use.eye_position_m, user_spaam.eye_position_m)))},
             "unit": {"distance_scale": headset.distance_scale, "pitch_scale": headset.pitch_scale,
                      "separation_offset_m": headset.separation_offset_m, "offsets_m": headset.offsets_m,
                      "rotations_rad": headset.rotations_rad},
@@ -164,7 +198,8 @@ def simulate_station(headset: HeadsetProfile, user: UserProfile, station: Statio
                               "distance_m": float(display.screen(eye).distance_from(np.zeros(3)))} for eye in EYES},
             "user": {"ipd_m": user.ipd_m, "nc_m": user.model.nc_m, "alpha_nasal_rad": user.model.alpha_nasal_rad,
                      "alpha_inferior_rad": user.model.alpha_inferior_rad,
-                     "rotation_centers_m": viewer.centers_m, "no_parallax_straight_m": viewer.static_points_m()},
+                     "rotation_centers_m": viewer.centers_m, "no_parallax_straight_m": viewer.static_points_m(),
+                     "rotation_centers_use_m": user_use.viewer().centers_m},
             "alignment_noise_px": station.alignment_noise_px,
             "display_views": true_views,
         }

@@ -64,17 +64,23 @@ def main(argv=None) -> int:
             for e, f in zip(EYES, (m.left, m.right)):
                 d_true = truth["display"][e]["distance_m"]
                 z = (f.distance_m - d_true) / f.distance_sd_m
+                zc = (f.screen.center_m - np.asarray(truth["display"][e]["center_m"])) / f.center_sd_m
                 rows.append({"seed": seed, "eye": e, "d_m": f.distance_m, "d_true_m": d_true,
                              "error_pct": (f.distance_m - d_true) / d_true * 100, "sd_pct": f.distance_sd_m / d_true * 100,
-                             "z": z})
+                             "z": z, "z_center_x": float(zc[0]), "z_center_y": float(zc[1]),
+                             "center_error_mm": ((f.screen.center_m - np.asarray(truth["display"][e]["center_m"])) * 1e3).tolist()})
                 print(f"seed {seed} {e:5s} d {f.distance_m:.5f} m (true {d_true:.5f}) error {rows[-1]['error_pct']:+.3f} % "
-                      f"sd {rows[-1]['sd_pct']:.3f} %  z {z:+.2f}", file=sys.stderr, flush=True)
+                      f"sd {rows[-1]['sd_pct']:.3f} %  z {z:+.2f}  centre x,y z {zc[0]:+.2f} {zc[1]:+.2f}", file=sys.stderr, flush=True)
     z = np.array([r["z"] for r in rows])
     err = np.array([r["error_pct"] for r in rows])
     summary = {"headset": args.headset, "flawless": args.flawless, "n": len(rows),
                "coverage_95": float(np.mean(np.abs(z) <= 1.96)), "z_sd": float(np.std(z)),
                "mean_error_pct": float(err.mean()), "max_abs_error_pct": float(np.abs(err).max()),
-               "median_sd_pct": float(np.median([r["sd_pct"] for r in rows]))}
+               "median_sd_pct": float(np.median([r["sd_pct"] for r in rows])),
+               "coverage_95_center_x": float(np.mean(np.abs([r["z_center_x"] for r in rows]) <= 1.96)),
+               "coverage_95_center_y": float(np.mean(np.abs([r["z_center_y"] for r in rows]) <= 1.96)),
+               "z_sd_center_x": float(np.std([r["z_center_x"] for r in rows])),
+               "z_sd_center_y": float(np.std([r["z_center_y"] for r in rows]))}
     print(json.dumps(summary, indent=1))
     return 0
 

@@ -485,6 +485,16 @@ def _screen_dict(s) -> dict:
             "height_px": s.height_px, "pitch_m": s.pitch_m}
 
 
+def _capture_profiles(paths) -> dict | None:
+    """The profiles a simulated capture came from, where the one session read is a capture folder
+    whose manifest records them (recorded in calibration.json; ``arcal score`` checks them)."""
+    from calibration.capture import capture_profiles, load_capture
+
+    if len(paths) != 1 or not Path(paths[0]).is_dir() or not (Path(paths[0]) / "manifest.json").exists():
+        return None
+    return capture_profiles(load_capture(paths[0], allow_missing_poses=True))
+
+
 def cmd_spaam(args) -> int:
     from arcal.calfile import calibration_record, write_calibration
     from calibration.evaluate import select_cross_session
@@ -543,6 +553,9 @@ def cmd_spaam(args) -> int:
                                 "flip_height_px": inp.flip_height_px if inp.rows_up else None,
                                 "sessions": list(inp.sessions), "select": args.select if args.model == "auto" else None},
            "display_source": inp.display_source}
+    prof = _capture_profiles(args.alignments)
+    if prof:
+        out["profiles"] = prof
     if reasons:
         out["reasons"] = reasons
     if "left" in fits and "right" in fits:
@@ -551,13 +564,13 @@ def cmd_spaam(args) -> int:
         # total uncertainty: the fits' noise plus the measured display's covariance (display.json)
         from calibration.uncertainty import add_total_uncertainty, screen_fits_from_display_record
 
-        sfits = None
+        sfits = cross = None
         if inp.display_source and inp.display_source.get("kind") == "display.json":
             from arcal.calfile import read_json
 
-            sfits = screen_fits_from_display_record(read_json(args.display, kind="display", field="--display"),
-                                                    {e: inp.screens[e] for e in inp.screens})
-        add_total_uncertainty(out, sets, fits, sfits, model)
+            sfits, cross = screen_fits_from_display_record(read_json(args.display, kind="display", field="--display"),
+                                                           {e: inp.screens[e] for e in inp.screens})
+        add_total_uncertainty(out, sets, fits, sfits, model, cross_covariance=cross)
     if args.out:
         names = list(inp.paths.values())
         ins = {"alignments": names[0]} if len(names) == 1 else {f"alignments_{i + 1}": p for i, p in enumerate(names)}

@@ -43,8 +43,16 @@ def register(sub):
     s.add_argument("--write-photos", metavar="DIR",
                    help="with --calibration: also write the simulated photos of every mode and depth as an "
                         "evaluation capture (what --images reads)")
-    s.add_argument("--headset", default="hololens1", help="the headset the eye camera looks through (profile)")
-    s.add_argument("--user", default="atypical", help="the user whose eyes the eye camera stands in for (profile)")
+    s.add_argument("--capture", metavar="DIR",
+                   help="with --calibration: the simulated station capture it was made from; scored against that "
+                        "capture's own truth (its headset unit and user), and a calibration made from another "
+                        "capture is refused")
+    s.add_argument("--headset", default=None,
+                   help="the headset the eye camera looks through (profile; default: the one calibration.json "
+                        "records, else hololens1)")
+    s.add_argument("--user", default=None,
+                   help="the user whose eyes the eye camera stands in for (profile; default: the one "
+                        "calibration.json records, else atypical)")
     s.add_argument("--scene", default="card", choices=("card",), help="target scene (default card)")
     s.add_argument("--depths", default="0.5,1,1.5,2m", help="target depths (default 0.5,1,1.5,2m)")
     s.add_argument("--modes", default=",".join(SCORE_MODES),
@@ -141,8 +149,9 @@ def cmd_demo(args) -> int:
 
 def cmd_score(args) -> int:
     from arcal.pipeline.demo import run_score, run_score_photos
-    from arcal.profiles import load_headset, load_user
 
+    if args.capture and not args.calibration:
+        raise InputError("goes with --calibration (the calibration made from that capture)", field="--capture")
     if bool(args.images) == bool(args.calibration):
         raise InputError("give either --calibration FILE (scored in simulation) or --images DIR (photos)",
                          field="--calibration")
@@ -159,7 +168,7 @@ def cmd_score(args) -> int:
     if not args.out:
         raise InputError("is required with --calibration (the report folder)", field="--out")
 
-    headset, user = load_headset(args.headset), load_user(args.user)
+    headset, user, notes = _score_world(args)
     depths = flag_lengths("--depths")(args.depths)
     if any(not (0.1 <= d <= 20) for d in depths):
         raise InputError("depths must lie between 0.1 m and 20 m", field="--depths")
@@ -175,11 +184,60 @@ def cmd_score(args) -> int:
     report = run_score(args.out, calibration_path=args.calibration, headset=headset, user=user, modes=modes,
                        depths_m=depths, tracker=_tracker(args), ipd_setting_m=user.ipd_setting_m + err, seed=args.seed,
                        rendered=not args.analytic_only, force=args.force, photos_out=args.write_photos,
-                       tuning_noise_arcmin=_tuning_noise(args))
+                       tuning_noise_arcmin=_tuning_noise(args), capture=args.capture, notes=notes)
     _pdf(args)
     dt = time.perf_counter() - t0
     text = _print_results(report) + f"\n{report['summary']}\nwrote {args.out}/report.html, report.json in {dt:.1f} s"
     return emit({"out": args.out, "seconds": dt, **report}, args, text)
+
+
+def _score_world(args):
+    """The headset unit and user that ``arcal score --calibration`` scores against, and notes on
+    where they came from: ``--capture``'s truth; else the profiles calibration.json records (a flag
+    naming another is refused); else the flags or the defaults (said in a note)."""
+    from arcal.calfile import read_json
+    from arcal.profiles import load_headset, load_user
+
+    if args.capture:
+        if args.headset or args.user:
+            raise InputError("the capture's truth decides the headset unit and the user: drop --headset/--user",
+                             field="--capture")
+        from simulation.truth import check_calibration_from_capture, load_capture_truth
+
+        raw = read_json(args.calibration, kind="calibration", field="--calibration")
+        check_calibration_from_capture(raw, args.capture, source=str(args.calibration))
+        headset, user, _ = load_capture_truth(args.capture)
+        return headset, user, [f"scored against the truth of capture {args.capture} (unit {headset.name}, "
+                               f"user {user.name})"]
+    rec = read_json(args.calibration, kind="calibration", field="--calibration").get("profiles") or {}
+    notes = []
+    picked = {}
+    for kind, flag, default, loader in (("headset", args.headset, "hololens1", load_headset),
+                                        ("user", args.user, "atypical", load_user)):
+        name, source = rec.get(kind) or "", rec.get(f"{kind}_source") or ""
+        if kind == "headset" and rec.get("unit_drawn"):
+            if flag:
+                raise InputError(f"the calibration was made on a drawn unit ({name}); score it against that "
+                                 "unit with --capture DIR, not another headset", source=str(args.calibration),
+                                 field="profiles.headset")
+            raise InputError(f"was made on a drawn unit ({name}): give the capture it came from (--capture DIR)",
+                             source=str(args.calibration), field="profiles.headset")
+        if flag:
+            prof = loader(flag)
+            if name and prof.name != name:
+                raise InputError(f"the calibration was made with {kind} {name!r}, not {prof.name!r} (drop "
+                                 f"--{kind} to use it)", source=str(args.calibration), field=f"profiles.{kind}")
+        elif name:
+            from pathlib import Path
+
+            prof = loader(source if source and Path(source).is_file() else name)
+            notes.append(f"{kind} {prof.name}: the one calibration.json records")
+        else:
+            prof = loader(default)
+            notes.append(f"calibration.json records no {kind}: scored against {prof.name} (the default; "
+                         f"--{kind} to choose)")
+        picked[kind] = prof
+    return picked["headset"], picked["user"], notes
 
 
 

@@ -9,7 +9,12 @@ covariance. Draws of that truth, each scored like ``arcal score`` scores the cal
 - the user's eye: nc and alpha drawn from the adult population (:mod:`arcal.population`), since
   the calibration assumed the population's mean eye; a fixating alignment ray passes C at the lateral
   part of ``N - C``, so the centre the same rays imply moves with the eye drawn (C = E - lateral n0);
-- each virtual screen: the measured one moved by a draw from ``display_covariance``;
+- each virtual screen: the measured one moved by a draw from ``display_covariance`` (both eyes'
+  screens together, with ``display_cross_covariance``: one station camera measured both); the
+  centres move with it through ``rotation_center_display_jacobian`` (SPAAM fitted C through the
+  measured screen, so a screen off sideways carries C alike) plus a draw of the fit's own noise
+  (``rotation_center_noise_cov_m2``). Calibrations without the Jacobian draw C from its total
+  covariance, independently of the screens;
 - the eye tracker: ``draws`` noise draws per depth (the scored row is their mean, as in
   ``arcal score``).
 
@@ -65,6 +70,21 @@ def predict_alignment(calibration: dict, depths_m, *, tracker: TrackerSettings =
             raise InputError("has no covariance of the measured display (recalibrate with this arcal)", source=source,
                              field=f"display_covariance.{e}")
         dcovs.append(np.asarray(dc, float).reshape(7, 7))
+    # the screens' joint covariance (14, 14) and C's response to them, where the calibration has them
+    cross = raw.get("display_cross_covariance")
+    Sig14 = np.zeros((14, 14))
+    Sig14[:7, :7], Sig14[7:, 7:] = dcovs
+    if cross is not None:
+        Sig14[:7, 7:] = np.asarray(cross, float).reshape(7, 7)
+        Sig14[7:, :7] = Sig14[:7, 7:].T
+    jac = [raw["eyes"][e].get("rotation_center_display_jacobian") for e in EYES]
+    joint = all(j is not None for j in jac) and all(raw["eyes"][e].get("rotation_center_noise_cov_m2") is not None
+                                                    for e in EYES)
+    if joint:
+        jac = [np.asarray(j, float).reshape(3, 7) for j in jac]
+        covs = [np.asarray(raw["eyes"][e]["rotation_center_noise_cov_m2"], float).reshape(3, 3) for e in EYES]
+    w, V = np.linalg.eigh(Sig14)
+    L14 = V * np.sqrt(np.clip(w, 0.0, None))
     est = calibrated_viewer(calibration)
     est_model, C_est = est.models[0], est.centers_m
     cfg = render_config("calibrated", viewer=est, display=display, true_viewer=None, true_display=None,
@@ -72,7 +92,6 @@ def predict_alignment(calibration: dict, depths_m, *, tracker: TrackerSettings =
     rng = np.random.default_rng(seed)
     card = CardTarget()
     Lc = [np.linalg.cholesky(c + 1e-24 * np.eye(3)) for c in covs]
-    Ld = [np.linalg.cholesky(c + 1e-30 * np.eye(7)) for c in dcovs]
     n0_est = [est_model.offset_straight_m(e) for e in EYES]
     rows = {float(z): [] for z in depths_m}
     from arcal.display import Display
@@ -82,13 +101,15 @@ def predict_alignment(calibration: dict, depths_m, *, tracker: TrackerSettings =
         an = float(np.clip(rng.normal(ADULTS.alpha_nasal_mean_rad, ADULTS.alpha_sd_rad), *ADULTS.alpha_range_rad))
         ai = float(np.clip(rng.normal(ADULTS.alpha_inferior_mean_rad, ADULTS.alpha_sd_rad), *ADULTS.alpha_range_rad))
         m = EyeModel(nc, an, ai)
+        dp = L14 @ rng.standard_normal(14)  # the true screens about the measured ones
         C = []
         for i, e in enumerate(EYES):
             n0 = m.offset_straight_m(e)
             shift = np.array([n0_est[i][0] - n0[0], n0_est[i][1] - n0[1], 0.0])  # same rays, another eye
-            C.append(C_est[i] + shift + Lc[i] @ rng.standard_normal(3))
+            carried = jac[i] @ dp[7 * i:7 * i + 7] if joint else 0.0
+            C.append(C_est[i] + shift + carried + Lc[i] @ rng.standard_normal(3))
         true_v = StereoViewer(np.array(C), (m, m))
-        true_d = Display(*[display.screen(e).perturbed(Ld[i] @ rng.standard_normal(7)) for i, e in enumerate(EYES)])
+        true_d = Display(*[display.screen(e).perturbed(dp[7 * i:7 * i + 7]) for i, e in enumerate(EYES)])
         for z in rows:
             P = np.array([0.0, 0.0, -z])
             X = card.features_m() + P

@@ -129,9 +129,16 @@ def measure_and_fit(cap, camera_model, folder: Path, *, camera_path, timings: di
     # total uncertainty: the fit's noise and the measured display's (calibration.uncertainty)
     from calibration.uncertainty import add_total_uncertainty
 
-    result = add_total_uncertainty({"model": [f.model for f in fits.values()], "eyes": eyes, "reasons": reasons,
-                                    "ipd_mm": ipd_from_fits(fits, model) * 1e3}, sets, fits,
-                                   {"left": meas.left, "right": meas.right}, model)
+    from calibration.capture import capture_profiles
+
+    base = {"model": [f.model for f in fits.values()], "eyes": eyes, "reasons": reasons,
+            "ipd_mm": ipd_from_fits(fits, model) * 1e3}
+    prof = capture_profiles(cap)
+    if prof:
+        base["profiles"] = prof
+    result = add_total_uncertainty(base, sets, fits,
+                                   {"left": meas.left, "right": meas.right}, model,
+                                   cross_covariance=meas.cross_covariance if meas.intrinsics_cov is not None else None)
     cal = calibration_record(result,
                              display=meas.display, eye_model=model,
                              inputs=dict(alignments=cap.alignments, display=folder / "display.json"))
@@ -153,6 +160,9 @@ def run_demo(out, *, headset: HeadsetProfile, user: UserProfile, station: str = 
         t0 = time.perf_counter()
         truth = simulate_station(headset, user, st, tmp / "capture", seed=seed, quiet=quiet)
         timings["station_simulate"] = time.perf_counter() - t0
+        from arcal.profiles import user_from_dict
+
+        user = user_from_dict(truth["user_profile"])  # where the user sits at use (seated, the headset slipped)
 
         t0 = time.perf_counter()
         cap = load_capture(tmp / "capture")
@@ -203,7 +213,7 @@ def run_score_photos(images_dir, out=None, *, force: bool = False, quiet: bool =
 def run_score(out, *, calibration_path, headset: HeadsetProfile, user: UserProfile, modes, depths_m,
               tracker: TrackerSettings, ipd_setting_m: float, seed: int = 0, rendered: bool = True,
               force: bool = False, quiet: bool = False, photos_out=None,
-              tuning_noise_arcmin: float = TUNING_NOISE_ARCMIN) -> dict:
+              tuning_noise_arcmin: float = TUNING_NOISE_ARCMIN, capture=None, notes=()) -> dict:
     """Score a calibration file against the simulated unit and user; with ``photos_out``, also write
     the simulated photos of every mode and depth as an evaluation capture (what a camera behind the
     headset would take: ``arcal score --images`` scores them)."""
@@ -217,10 +227,16 @@ def run_score(out, *, calibration_path, headset: HeadsetProfile, user: UserProfi
             report = _score_into(tmp, headset=headset, user=user, calibration=calibration, modes=modes,
                                  depths_m=depths_m, tracker=tracker, ipd_setting_m=ipd_setting_m, seed=seed,
                                  rendered=rendered, timings=timings,
-                                 extra={"calibration": provenance(calibration=calibration_path)}, quiet=quiet,
-                                 tuning_noise_arcmin=tuning_noise_arcmin)
+                                 extra={"calibration": provenance(calibration=calibration_path),
+                                        "scored_against": {"headset": headset.name, "user": user.name,
+                                                           "capture": str(capture) if capture else None,
+                                                           "notes": list(notes)}},
+                                 quiet=quiet, tuning_noise_arcmin=tuning_noise_arcmin)
         except DegenerateError as exc:
             raise InputError(str(exc), source=str(calibration_path)) from None
+        if not any(r.get("disparity_error_arcmin") is not None for r in report["results"]):
+            why = sorted({str(r.get("unscored_reason") or "no reason recorded") for r in report["results"]})
+            raise InputError(f"nothing could be scored ({'; '.join(why)})", source=str(calibration_path))
         (tmp / "calibration.json").write_bytes(Path(calibration_path).read_bytes())
     if photos_out is not None:
         from simulation.photos import write_simulated_photos

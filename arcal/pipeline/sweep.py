@@ -129,15 +129,9 @@ def _user_profile(u, ipd_setting_m: float):
     from arcal.eye import EyeModel
     from arcal.profiles import UserProfile
 
+    # the user sits at the drawn eye relief (head z, + farther from the display) on the design axis
     return UserProfile(f"user{u.index}", u.ipd_m, EyeModel(u.nc_m, u.alpha_nasal_rad, u.alpha_inferior_rad),
-                       ipd_setting_m, source="arcal.population")
-
-
-def _with_eye_relief(unit, eye_relief_m: float):
-    """The unit as seen from this user's eyes: eyes ``eye_relief_m`` farther back than the design eye
-    point put both virtual screens that much farther away (head z is + backward)."""
-    dz = np.array([0.0, 0.0, -float(eye_relief_m)])
-    return replace(unit, offsets_m=(unit.offsets_m[0] + dz, unit.offsets_m[1] + dz))
+                       ipd_setting_m, source="arcal.population", eye_position_m=(0.0, 0.0, float(u.eye_relief_m)))
 
 
 def _drawn_columns(unit, user, ipd_err_m, tracker_noise_rad) -> dict:
@@ -179,7 +173,7 @@ def _run_task(spec, camera_text, unit_index, user_index):
     ipd_err = ipd_setting_error_m(tol, rng)  # the first draw: a zero tolerance changes nothing else
     station_seed, score_seed = (int(x) for x in rng.integers(0, 2**63 - 1, size=2))
     user = _user_profile(u, u.ipd_m + ipd_err)
-    seen = _with_eye_relief(unit, u.eye_relief_m)
+    seen = unit
     tracker = TrackerSettings(noise_rad=tol.tracker_noise_rad)
     station = replace(spec.station, intrinsics_images=0)
     base = {"unit": int(unit_index), "user": int(user_index),
@@ -187,7 +181,10 @@ def _run_task(spec, camera_text, unit_index, user_index):
     calibration, measured, why = None, {}, ""
     with tempfile.TemporaryDirectory(prefix="arcal-sweep-task-") as td:
         td = Path(td)
-        simulate_station(seen, user, station, td / "capture", seed=station_seed, quiet=True)
+        truth = simulate_station(seen, user, station, td / "capture", seed=station_seed, quiet=True)
+        from arcal.profiles import user_from_dict
+
+        user = user_from_dict(truth["user_profile"])  # at use: seated at its eye relief, the headset slipped
         (td / "station.cameramodel").write_text(camera_text)
         try:
             cap = load_capture(td / "capture")
