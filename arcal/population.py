@@ -56,9 +56,16 @@ import numpy as np
 from arcal.errors import InputError, UnitError
 from arcal.units import parse_angle_rad, parse_length_m
 
-__all__ = ["UserDistribution", "ADULTS", "DrawnUser", "draw_user", "UnitTolerance", "read_tolerance",
+__all__ = ["SEATING_SD_M", "UserDistribution", "ADULTS", "DrawnUser", "draw_user", "UnitTolerance", "read_tolerance",
            "TOLERANCE_KEYS", "draw_departures", "task_rng", "ipd_setting_error_m", "STREAM_USER", "STREAM_UNIT",
            "STREAM_TASK"]
+
+#: Where a user's eyes sit in a headset about its design eye point, 1 sd per head axis (m): x, y
+#: across the eyebox, z the eye relief. ASSUMED (no population source found): 1 mm, 1 mm, 2 mm (the
+#: eye relief's 2 mm is :class:`UserDistribution`'s ``eye_relief_sd_m``). The default station
+#: (data/stations/default.toml ``[seating]``) seats simulated users with it, and the calibration's
+#: prior (:mod:`calibration.posterior`) assumes it.
+SEATING_SD_M = (1e-3, 1e-3, 2e-3)
 
 #: Independent random streams of a sweep seed (SeedSequence entropy ``(seed, stream, index...)``).
 STREAM_USER, STREAM_UNIT, STREAM_TASK = 1, 2, 3

@@ -210,6 +210,9 @@ class UserProfile:
     ipd_setting_m: float
     source: str = ""
     eye_position_m: tuple = (0.0, 0.0, 0.0)
+    #: False where the profile gives no ``[device] ipd_setting`` (then it equals the IPD, and a
+    #: simulated station draws the device's setting error from the headset's tolerance)
+    ipd_setting_stated: bool = True
 
     def viewer(self) -> StereoViewer:
         """The user's true eyes in the headset frame (design eye point at the origin)."""
@@ -224,7 +227,7 @@ class UserProfile:
         return {"name": self.name, "ipd_m": self.ipd_m, "nc_m": self.model.nc_m,
                 "alpha_nasal_rad": self.model.alpha_nasal_rad, "alpha_inferior_rad": self.model.alpha_inferior_rad,
                 "ipd_setting_m": self.ipd_setting_m, "eye_position_m": list(map(float, self.eye_position_m)),
-                "source": self.source}
+                "ipd_setting_stated": self.ipd_setting_stated, "source": self.source}
 
 
 def headset_from_dict(d: dict, *, source: str = "", field: str = "headset_profile") -> HeadsetProfile:
@@ -270,7 +273,11 @@ def user_from_dict(d: dict, *, source: str = "", field: str = "user_profile") ->
         if len(pos) != 3:
             raise InputError("needs 3 values", source=source or None, field=f"{field}.eye_position_m")
         limits.EYE_POSITION_M.check_all(pos, source=source, field=f"{field}.eye_position_m")
-        return UserProfile(str(d["name"]), ipd, EyeModel(nc, *alpha), setting, str(d.get("source", "")), tuple(pos))
+        stated = d.get("ipd_setting_stated", True)
+        if not isinstance(stated, bool):
+            raise InputError("must be true or false", source=source or None, field=f"{field}.ipd_setting_stated")
+        return UserProfile(str(d["name"]), ipd, EyeModel(nc, *alpha), setting, str(d.get("source", "")), tuple(pos),
+                           stated)
     except KeyError as exc:
         raise InputError("is missing", source=source or None, field=f"{field}.{exc.args[0]}") from None
     except (TypeError, ValueError) as exc:
@@ -381,7 +388,7 @@ def load_user(name_or_path: str) -> UserProfile:
     pos = r.get("eye_position", lambda v: parse_vector_m(str(v), name="value"), np.zeros(3))
     limits.EYE_POSITION_M.check_all(pos, source=src, field="eye_position")
     return UserProfile(str(r.t.get("name", p.stem)), ipd, EyeModel(nc, alpha[0], alpha[1]), setting, str(p),
-                       tuple(float(x) for x in pos))
+                       tuple(float(x) for x in pos), "ipd_setting" in dev.t)
 
 
 def load_station(name_or_path: str = "default") -> StationProfile:

@@ -47,7 +47,7 @@ from arcal.errors import InputError
 from arcal.tabular import read_text, require_file
 from targets.charuco import CharucoBoard, DisplayPattern
 
-__all__ = ["DisplayView", "Capture", "load_capture", "capture_profiles", "read_image", "image_size_px", "MAX_IMAGE_PIXELS",
+__all__ = ["DisplayView", "Capture", "load_capture", "capture_profiles", "capture_device", "read_image", "image_size_px", "MAX_IMAGE_PIXELS",
            "safe_relpath", "manifest_template", "write_manifest_json", "MANIFEST_VERSIONS", "TYPE_TAG"]
 
 MAX_IMAGE_PIXELS = 64 * 1024 * 1024
@@ -357,6 +357,32 @@ def capture_profiles(capture: Capture) -> dict | None:
     if not isinstance(drawn, bool):
         raise InputError("must be true or false", source=src, field="profiles.unit_drawn")
     out["unit_drawn"] = drawn
+    return out
+
+
+def capture_device(capture: Capture) -> dict | None:
+    """What the headset reported at the station (manifest ``device``): ``ipd_setting_m`` (its IPD
+    setting for the user) and ``ipd_setting_sd_m`` (its maker's stated accuracy, or None); None
+    where the manifest has no ``device``."""
+    dev = capture.manifest.get("device")
+    if dev is None:
+        return None
+    src = str(capture.manifest_path or capture.folder)
+    if not isinstance(dev, dict):
+        raise InputError("must be an object", source=src, field="device")
+    from arcal import limits
+
+    out = {}
+    v = dev.get("ipd_setting_m")
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise InputError("must be a number (m)", source=src, field="device.ipd_setting_m")
+    out["ipd_setting_m"] = limits.IPD_M.check(float(v), source=src, field="device.ipd_setting_m")
+    sd = dev.get("ipd_setting_sd_m")
+    if sd is not None:
+        if isinstance(sd, bool) or not isinstance(sd, (int, float)) or not (0 < sd <= 0.01):
+            raise InputError("must be a length between 0 and 0.01 m, or null", source=src, field="device.ipd_setting_sd_m")
+        sd = float(sd)
+    out["ipd_setting_sd_m"] = sd
     return out
 
 

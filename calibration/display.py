@@ -21,9 +21,10 @@ display distance d, from a calibrated camera at two or more positions in the eye
    a systematic term, shared by every view and by both eyes: a principal point off by 0.4 px turns
    every ray by 0.02 deg, which moves a screen 2 m away ~0.7 mm sideways whatever the number of
    views. It is carried linearly: the fit's sensitivity to the intrinsics
-   ``S = -(J^T J)^-1 J^T dr/dintrinsics`` (whitened, at the solution) gives ``S Sigma S^T`` per eye and
-   ``S_left Sigma S_right^T`` between the eyes (``DisplayMeasurement.cross_covariance``), which
-   the display distance's sd and SPAAM's IPD use.
+   ``S = -(J^T J)^-1 J^T dr/dintrinsics`` (whitened, at the solution, along the covariance's
+   principal directions, one sd each) gives ``S S^T`` per eye and ``S_left S_right^T`` between the
+   eyes (``DisplayMeasurement.cross_covariance``), which the display distance's sd and SPAAM's IPD
+   use.
 """
 
 from __future__ import annotations
@@ -39,7 +40,7 @@ from arcal.conventions import EYES
 from arcal.display import Display, VirtualScreen
 from arcal.errors import DegenerateError
 
-__all__ = ["ScreenFit", "fit_screen", "DisplayMeasurement", "measure_display"]
+__all__ = ["ScreenFit", "fit_screen", "DisplayMeasurement", "measure_display", "intrinsics_directions"]
 
 
 @dataclass(frozen=True)
@@ -57,8 +58,9 @@ class ScreenFit:
     #: (7, 7) covariance of the screen: centre (3, m), a rotation vector applied before R_head_screen
     #: (3, rad), log pitch (1); total (noise and the rig's pose uncertainty)
     covariance: np.ndarray | None = None
-    #: (7, n) sensitivity of those 7 parameters to the camera model's n intrinsics (None: not
-    #: propagated); the intrinsics' share of ``covariance`` is ``S Sigma S^T``
+    #: (7, m) move of those 7 parameters per one-sd step along each principal direction of the
+    #: camera intrinsics' covariance (:func:`intrinsics_directions`; None: not propagated); the
+    #: intrinsics' share of ``covariance`` is ``S S^T``
     intrinsics_sensitivity: np.ndarray | None = None
     #: (7,) sd of the 7 parameters due to the intrinsics alone (the error budget's line)
     intrinsics_sd: np.ndarray | None = None
@@ -86,6 +88,16 @@ class ScreenFit:
             raise DegenerateError(f"{self.eye} eye: the screen fit has no covariance to draw from")
         L = np.linalg.cholesky(self.covariance + 1e-30 * np.eye(7))
         return [self.screen.perturbed(L @ z) for z in rng.standard_normal((n, 7))]
+
+
+def intrinsics_directions(cov) -> np.ndarray:
+    """(n, m) one-sd steps along the principal directions of an intrinsics covariance (n, n): the
+    columns ``v_k sqrt(lambda_k)`` of its eigen-decomposition, negligible directions (below 1e-12
+    of the largest) dropped and rounding's negative eigenvalues clipped. Deterministic, so both
+    eyes' sensitivities are along the same directions."""
+    w, V = np.linalg.eigh(0.5 * (np.asarray(cov, float) + np.asarray(cov, float).T))
+    keep = w > max(w.max(), 0.0) * 1e-12
+    return V[:, keep] * np.sqrt(w[keep])
 
 
 def _rays(model, q_px, R_head_cam, pos):
@@ -220,18 +232,18 @@ def fit_screen(eye: str, views, model, display_px_by_id: np.ndarray, size_px, *,
     cov7 = cov[:7, :7].copy()
     S = S_sd = d_int_sd = None
     if intrinsics_cov is not None:
-        # 6. the intrinsics' systematic term, linearly: dp = -(J^T J)^-1 J^T dr/dintrinsics
+        # 6. the intrinsics' systematic term, linearly: dp = -(J^T J)^-1 J^T dr/dintrinsics, taken along
+        # the principal directions of their covariance (one sd each): the rational lens models'
+        # parameters are strongly correlated (k1..k6 trade with each other), and per-parameter
+        # derivatives through that covariance would cancel to rounding
         intr0 = np.asarray(intr, float)
-        Jint = np.empty((len(sol.fun), len(intr0)))
-        for j in range(len(intr0)):
-            h = 1e-6 * max(abs(intr0[j]), 1e-2)
-            ip, im = intr0.copy(), intr0.copy()
-            ip[j] += h
-            im[j] -= h
-            Jint[:, j] = (resid(sol.x, ip) - resid(sol.x, im)) / (2 * h)
-        S = -np.linalg.solve(JtJ, J.T @ Jint)[:7]
-        Sig_int = np.asarray(intrinsics_cov, float)
-        term = S @ Sig_int @ S.T
+        Wd = intrinsics_directions(intrinsics_cov)  # (n, m): columns are one-sd steps
+        Jint = np.empty((len(sol.fun), Wd.shape[1]))
+        h = 1e-3
+        for j in range(Wd.shape[1]):
+            Jint[:, j] = (resid(sol.x, intr0 + h * Wd[:, j]) - resid(sol.x, intr0 - h * Wd[:, j])) / (2 * h)
+        S = -np.linalg.solve(JtJ, J.T @ Jint)[:7]  # (7, m): the screen's move per one-sd step
+        term = S @ S.T
         cov7 = cov7 + term
         S_sd = np.sqrt(np.clip(np.diag(term), 0.0, None))
         d_int_sd = math.sqrt(max(g[:7] @ term @ g[:7], 0.0))
@@ -255,9 +267,9 @@ class DisplayMeasurement:
     @property
     def cross_covariance(self) -> np.ndarray:
         S_l, S_r = self.left.intrinsics_sensitivity, self.right.intrinsics_sensitivity
-        if self.intrinsics_cov is None or S_l is None or S_r is None:
+        if self.intrinsics_cov is None or S_l is None or S_r is None or S_l.shape != S_r.shape:
             return np.zeros((7, 7))
-        return S_l @ self.intrinsics_cov @ S_r.T
+        return S_l @ S_r.T  # both along the same directions of the one camera's intrinsics
 
     @property
     def display(self) -> Display:

@@ -45,6 +45,7 @@ def total_spaam_uncertainty(sets: dict, fits: dict, screen_fits: dict | None, ey
     disp_cov = {e: np.zeros((3, 3)) for e in EYES}
     ipd_disp_var = 0.0
     Js = {}
+    out_cross = None
     if uses_display:
         for e in EYES:
             sf = screen_fits[e]
@@ -64,7 +65,9 @@ def total_spaam_uncertainty(sets: dict, fits: dict, screen_fits: dict | None, ey
         # the IPD is the x separation of the eyes' N(0) = C + n0 (right minus left)
         cross = 0.0
         if cross_covariance is not None and len(Js) == 2:
-            cross = float((Js["left"] @ np.asarray(cross_covariance, float) @ Js["right"].T)[0, 0])
+            Xc = Js["left"] @ np.asarray(cross_covariance, float) @ Js["right"].T
+            out_cross = Xc
+            cross = float(Xc[0, 0])
         ipd_disp_var = max(float(disp_cov["left"][0, 0] + disp_cov["right"][0, 0] - 2 * cross), 0.0)
     out = {"eyes": {}, "display_term": {}}
     for e in EYES:
@@ -80,6 +83,7 @@ def total_spaam_uncertainty(sets: dict, fits: dict, screen_fits: dict | None, ey
     out["ipd_sd_mm"] = float(np.sqrt(ipd_noise_var + ipd_disp_var) * 1e3)
     out["ipd_display_term_mm"] = float(np.sqrt(ipd_disp_var) * 1e3)
     out["display_propagated"] = bool(uses_display)
+    out["rotation_center_cross_cov_m2"] = out_cross  # left C with right C, through the shared camera
     out["centers_m"] = {e: C0[e] for e in EYES}
     return out
 
@@ -122,6 +126,8 @@ def add_total_uncertainty(result: dict, sets: dict, fits: dict, screen_fits: dic
         result["eyes"][e].update(unc["eyes"][e])
         result["eyes"][e]["rotation_center_display_sd_m"] = unc["display_term"][e]
     result["ipd_sd_mm"] = unc["ipd_sd_mm"]
+    if unc["rotation_center_cross_cov_m2"] is not None:
+        result["rotation_center_cross_cov_m2"] = unc["rotation_center_cross_cov_m2"]
     result["ipd_display_sd_mm"] = unc["ipd_display_term_mm"]
     if screen_fits:
         result["display_covariance"] = {e: screen_fits[e].covariance for e in EYES}

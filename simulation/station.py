@@ -38,7 +38,7 @@ from rendering.scene import new_scene, textured_quad
 from simulation.users import station_alignments
 from targets.charuco import CharucoBoard, DisplayPattern
 
-__all__ = ["simulate_station", "seat_user", "R_HEAD_CAM_FORWARD", "board_poses"]
+__all__ = ["simulate_station", "seat_user", "device_ipd_setting_sd_m", "R_HEAD_CAM_FORWARD", "board_poses"]
 
 #: zlib level of the capture's PNGs (lossless at any level): 1 writes a 1280 x 960 view in about 21
 #: ms against 31 ms at PIL's default 6 (issue #14; 35 against 50 ms measured on the loaded 2-core machine), for
@@ -76,14 +76,25 @@ def board_poses(n: int, board: CharucoBoard, K, size_px, rng) -> list[np.ndarray
     return poses
 
 
-def seat_user(user: UserProfile, station: StationProfile, seed: int):
+def device_ipd_setting_sd_m(headset: HeadsetProfile) -> float | None:
+    """The headset's stated accuracy of its IPD setting (``[tolerance] ipd_setting_sd``), or None."""
+    tol = getattr(headset, "tolerance", None)
+    return float(tol.ipd_setting_sd_m) if tol is not None and tol.ipd_setting_sd_m > 0 else None
+
+
+def seat_user(user: UserProfile, station: StationProfile, seed: int, headset: HeadsetProfile | None = None):
     """``(user during SPAAM, user at use)``: the user seated in the headset (the profile's
     ``eye_position`` or a draw of the station's ``[seating]`` sd) and then after the headset's slip
-    (a draw of ``slip_sd``, common to both eyes). Draws come from their own stream of ``seed``, so
-    the capture's other draws do not depend on them."""
+    (a draw of ``slip_sd``, common to both eyes); where the profile states no device IPD setting,
+    the device's setting is the IPD off by a draw of the headset's ``ipd_setting_sd``. Draws come
+    from their own stream of ``seed``, so the capture's other draws do not depend on them."""
     from dataclasses import replace
 
     rng = np.random.default_rng([int(seed), 11])
+    sd = device_ipd_setting_sd_m(headset) if headset is not None else None
+    if not user.ipd_setting_stated and sd:
+        # the device's IPD setting for this user, off by the headset's stated tolerance
+        user = replace(user, ipd_setting_m=float(user.ipd_m + rng.normal(0.0, sd)))
     pos = np.asarray(user.eye_position_m, float)
     drawn = rng.normal(0.0, 1.0, 3) * np.asarray(station.seating_sd_m, float)
     if not pos.any():
@@ -108,7 +119,7 @@ def simulate_station(headset: HeadsetProfile, user: UserProfile, station: Statio
     from PIL import Image
 
     rng = np.random.default_rng(seed)
-    user_spaam, user_use = seat_user(user, station, seed)
+    user_spaam, user_use = seat_user(user, station, seed, headset)
     W, H = station.camera_width_px, station.camera_height_px
     K = station.K
     board = CharucoBoard.from_dict(station.board, source=station.source, field="intrinsics.board")
@@ -122,6 +133,8 @@ def simulate_station(headset: HeadsetProfile, user: UserProfile, station: Statio
         "headset": headset.name, "station": station.name,
         "profiles": {"headset": headset.name, "headset_source": headset.source, "user": user.name,
                      "user_source": user.source, "unit_drawn": "#unit" in headset.name},
+        # what the device reports: its IPD setting for this user and the maker's stated accuracy
+        "device": {"ipd_setting_m": user_spaam.ipd_setting_m, "ipd_setting_sd_m": device_ipd_setting_sd_m(headset)},
         "camera": {"width_px": W, "height_px": H},
         "display": {"width_px": headset.width_px, "height_px": headset.height_px},
         "targets": {"intrinsics_board": board.as_dict(), "display_pattern": pattern.as_dict()},

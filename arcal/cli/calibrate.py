@@ -80,6 +80,10 @@ def register(sub):
     s.add_argument("--select", default="loo", choices=("loo", "cross-session"),
                    help="how auto chooses: leave-one-out RMS by unique alignment (default), or with several "
                         "sessions the median error of a fit to one session on each other session")
+    s.add_argument("--eye-prior", default="on", choices=("on", "off"),
+                   help="combine SPAAM's centres of rotation with what is known without a station (design eye point, "
+                        "the population's IPD and eye, the seating spread) as a posterior (default on; "
+                        "docs/calibration.md); off: the measurement alone")
     s.add_argument("--out", help="calibration file to write (display + eyes + provenance)")
     s.add_argument("--force", action="store_true", help="overwrite an existing --out")
     s.add_argument("--json", action="store_true", help="print the result as JSON on stdout")
@@ -495,6 +499,16 @@ def _capture_profiles(paths) -> dict | None:
     return capture_profiles(load_capture(paths[0], allow_missing_poses=True))
 
 
+def _capture_device(paths) -> dict | None:
+    """What the headset reported at the station (its IPD setting), where the one session read is a
+    capture folder whose manifest records it."""
+    from calibration.capture import capture_device, load_capture
+
+    if len(paths) != 1 or not Path(paths[0]).is_dir() or not (Path(paths[0]) / "manifest.json").exists():
+        return None
+    return capture_device(load_capture(paths[0], allow_missing_poses=True))
+
+
 def cmd_spaam(args) -> int:
     from arcal.calfile import calibration_record, write_calibration
     from calibration.evaluate import select_cross_session
@@ -571,6 +585,10 @@ def cmd_spaam(args) -> int:
             sfits, cross = screen_fits_from_display_record(read_json(args.display, kind="display", field="--display"),
                                                            {e: inp.screens[e] for e in inp.screens})
         add_total_uncertainty(out, sets, fits, sfits, model, cross_covariance=cross)
+        if args.eye_prior == "on":
+            from calibration.posterior import apply_eye_prior
+
+            apply_eye_prior(out, device=_capture_device(args.alignments))
     if args.out:
         names = list(inp.paths.values())
         ins = {"alignments": names[0]} if len(names) == 1 else {f"alignments_{i + 1}": p for i, p in enumerate(names)}

@@ -92,6 +92,9 @@ def register(sub):
     al.add_argument("--tracker-noise", default="0.3deg", help="eye-tracker gaze noise, 1 sd per axis (default 0.3deg)")
     al.add_argument("--truth-draws", type=int, default=400,
                     help="draws of the truth from the calibration's uncertainty (default 400)")
+    al.add_argument("--slip", default="0.5mm",
+                    help="sd per axis of the headset's slip between the SPAAM session and use (common to both eyes; "
+                         "default 0.5mm, the station profile's assumed re-wear slip; 0mm: worn as calibrated)")
     al.add_argument("--seed", type=int, default=0, help="seed of the draws (default 0)")
     al.add_argument("--json", action="store_true", help="print the result as JSON")
     al.set_defaults(func=cmd_alignment)
@@ -302,18 +305,26 @@ def cmd_alignment(args) -> int:
         raise InputError("must be between 0 and 10 deg", field="--tracker-noise")
     if not (20 <= args.truth_draws <= 100000):
         raise InputError("must be a whole number from 20 to 100000", field="--truth-draws")
+    slip = flag_length("--slip")(args.slip)
+    if not (0 <= slip <= 0.005):
+        raise InputError(f"{slip * 1e3:g} mm is implausible (0 to 5 mm)", field="--slip")
     cal = load_calibration(args.calibration)
     recs = predict_alignment(cal, depths, tracker=TrackerSettings(noise), truth_draws=args.truth_draws, seed=args.seed,
-                             source=str(args.calibration))
-    limitation = ("the station camera's intrinsics are not in the calibration's uncertainty yet: a principal-point "
-                  "error shifts both screens sideways (measured 0.5-1.2 mm at 2 m, an arcmin of misalignment at every "
-                  "depth), so the misalignment intervals are too narrow (docs/calibration.md)")
-    out = {"calibration": str(args.calibration), "mode": "calibrated", "records": recs,
-           "warnings": list(cal["warnings"]) + [limitation]}
+                             source=str(args.calibration), slip_sd_m=slip)
+    warns = list(cal["warnings"])
+    if cal["raw"].get("display_cross_covariance") is None:
+        warns.append("the calibration has no cross-covariance of the screens (a display.json from an arcal before the "
+                     "intrinsics term, or a camera model without its calibration inputs): the station camera's "
+                     "intrinsics are missing from the intervals, which are then too narrow")
+    limitation = warns[-1] if warns and "intrinsics are missing" in warns[-1] else None
+    out = {"calibration": str(args.calibration), "mode": "calibrated", "records": recs, "slip_sd_m": slip,
+           "warnings": warns}
     rows = [[r["depth_m"], r["disparity_error_arcmin"], "[%.3g, %.3g]" % tuple(r["disparity_error_ci95_arcmin"]),
              r["misalignment_left_arcmin"], r["misalignment_right_arcmin"]] for r in recs]
     text = format_table(rows, ["depth (m)", "|disparity| (arcmin)", "95 % interval (arcmin)", "mis. L (arcmin)",
                                "mis. R (arcmin)"])
-    text += ("\npredicted for the calibrated mode from the calibration's own uncertainty (centres, display, the "
-             "population's eye) and the tracker's noise\nnot included: " + limitation)
+    text += ("\npredicted for the calibrated mode from the calibration's own uncertainty (centres, display with the "
+             f"station camera's intrinsics, the population's eye), a {slip * 1e3:g} mm re-wear slip and the tracker's noise")
+    if limitation:
+        text += "\nwarning: " + limitation
     return emit(out, args, text)

@@ -15,6 +15,8 @@ covariance. Draws of that truth, each scored like ``arcal score`` scores the cal
   measured screen, so a screen off sideways carries C alike) plus a draw of the fit's own noise
   (``rotation_center_noise_cov_m2``). Calibrations without the Jacobian draw C from its total
   covariance, independently of the screens;
+- the headset's slip between the SPAAM session and use (``slip_sd_m`` per axis, common to both
+  eyes: a re-worn headset; an assumption, not measured by the calibration);
 - the eye tracker: ``draws`` noise draws per depth (the scored row is their mean, as in
   ``arcal score``).
 
@@ -49,7 +51,7 @@ def _angle(a, b):
 
 def predict_alignment(calibration: dict, depths_m, *, tracker: TrackerSettings = TrackerSettings(),
                       truth_draws: int = DEFAULT_TRUTH_DRAWS, tracker_draws: int = 16, seed: int = 0,
-                      source: str = "calibration") -> list[dict]:
+                      source: str = "calibration", slip_sd_m: float = 0.0) -> list[dict]:
     """``records`` per depth for the calibrated mode of ``calibration`` (:func:`arcal.calfile.load_calibration`)."""
     from targets.card import CardTarget
 
@@ -77,12 +79,21 @@ def predict_alignment(calibration: dict, depths_m, *, tracker: TrackerSettings =
     if cross is not None:
         Sig14[:7, 7:] = np.asarray(cross, float).reshape(7, 7)
         Sig14[7:, :7] = Sig14[:7, 7:].T
-    jac = [raw["eyes"][e].get("rotation_center_display_jacobian") for e in EYES]
-    joint = all(j is not None for j in jac) and all(raw["eyes"][e].get("rotation_center_noise_cov_m2") is not None
-                                                    for e in EYES)
-    if joint:
-        jac = [np.asarray(j, float).reshape(3, 7) for j in jac]
-        covs = [np.asarray(raw["eyes"][e]["rotation_center_noise_cov_m2"], float).reshape(3, 3) for e in EYES]
+    # both centres' response to both screens and the rest of their error (the posterior's, with the
+    # eye prior: calibration.posterior), else per eye (the measurement's: calibration.uncertainty)
+    J6, N6 = raw.get("rotation_center_joint_jacobian"), raw.get("rotation_center_joint_noise_cov_m2")
+    if J6 is not None and N6 is not None:
+        J6, N6 = np.asarray(J6, float).reshape(6, 14), np.asarray(N6, float).reshape(6, 6)
+    else:
+        jac = [raw["eyes"][e].get("rotation_center_display_jacobian") for e in EYES]
+        noise = [raw["eyes"][e].get("rotation_center_noise_cov_m2") for e in EYES]
+        J6 = np.zeros((6, 14))
+        N6 = np.zeros((6, 6))
+        if all(j is not None for j in jac) and all(n is not None for n in noise):
+            J6[:3, :7], J6[3:, 7:] = (np.asarray(j, float).reshape(3, 7) for j in jac)
+            N6[:3, :3], N6[3:, 3:] = (np.asarray(n, float).reshape(3, 3) for n in noise)
+        else:  # calibrations before the display Jacobian: C independent of the screens
+            N6[:3, :3], N6[3:, 3:] = covs
     w, V = np.linalg.eigh(Sig14)
     L14 = V * np.sqrt(np.clip(w, 0.0, None))
     est = calibrated_viewer(calibration)
@@ -91,7 +102,8 @@ def predict_alignment(calibration: dict, depths_m, *, tracker: TrackerSettings =
                         tracker=tracker)
     rng = np.random.default_rng(seed)
     card = CardTarget()
-    Lc = [np.linalg.cholesky(c + 1e-24 * np.eye(3)) for c in covs]
+    wn, Vn = np.linalg.eigh(0.5 * (N6 + N6.T))
+    L6 = Vn * np.sqrt(np.clip(wn, 0.0, None))
     n0_est = [est_model.offset_straight_m(e) for e in EYES]
     rows = {float(z): [] for z in depths_m}
     from arcal.display import Display
@@ -102,13 +114,14 @@ def predict_alignment(calibration: dict, depths_m, *, tracker: TrackerSettings =
         ai = float(np.clip(rng.normal(ADULTS.alpha_inferior_mean_rad, ADULTS.alpha_sd_rad), *ADULTS.alpha_range_rad))
         m = EyeModel(nc, an, ai)
         dp = L14 @ rng.standard_normal(14)  # the true screens about the measured ones
+        dC = J6 @ dp + L6 @ rng.standard_normal(6)  # the true centres about the estimated ones
         C = []
         for i, e in enumerate(EYES):
             n0 = m.offset_straight_m(e)
             shift = np.array([n0_est[i][0] - n0[0], n0_est[i][1] - n0[1], 0.0])  # same rays, another eye
-            carried = jac[i] @ dp[7 * i:7 * i + 7] if joint else 0.0
-            C.append(C_est[i] + shift + carried + Lc[i] @ rng.standard_normal(3))
-        true_v = StereoViewer(np.array(C), (m, m))
+            C.append(C_est[i] + shift + dC[3 * i:3 * i + 3])
+        slip = rng.normal(0.0, slip_sd_m, 3) if slip_sd_m > 0 else 0.0  # the headset re-worn: both eyes alike
+        true_v = StereoViewer(np.array(C) + slip, (m, m))
         true_d = Display(*[display.screen(e).perturbed(dp[7 * i:7 * i + 7]) for i, e in enumerate(EYES)])
         for z in rows:
             P = np.array([0.0, 0.0, -z])

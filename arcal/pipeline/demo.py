@@ -139,6 +139,12 @@ def measure_and_fit(cap, camera_model, folder: Path, *, camera_path, timings: di
     result = add_total_uncertainty(base, sets, fits,
                                    {"left": meas.left, "right": meas.right}, model,
                                    cross_covariance=meas.cross_covariance if meas.intrinsics_cov is not None else None)
+    from calibration.posterior import apply_eye_prior
+
+    from calibration.capture import capture_device
+
+    # never worse than no calibration: the posterior of C (docs/calibration.md)
+    apply_eye_prior(result, device=capture_device(cap))
     cal = calibration_record(result,
                              display=meas.display, eye_model=model,
                              inputs=dict(alignments=cap.alignments, display=folder / "display.json"))

@@ -1,0 +1,169 @@
+"""Never worse than no calibration: each eye's centre of rotation C as the posterior of what SPAAM
+measured and what is known without the station.
+
+Without a station, a renderer knows where an eye's centre should be: at the headset's design eye
+point, for an IPD and an eye from the adult population (:mod:`arcal.population`: IPD 63.36 +- 3.83
+mm; nc 7.29 +- 1.25 mm and alpha 5/3 +- 1.5 deg), give or take where the user sits in the headset
+(:data:`arcal.population.SEATING_SD_M`: 1 mm across the eyebox, 2 mm of eye relief, an assumption
+the default station shares). That is the prior, a Gaussian per eye:
+
+    mean   C0 = rotation_center_for_ipd(IPD, eye, population mean eye), IPD the device's setting
+           (where the capture records what the headset reported) or the population's 63.36 mm
+    cov    the seating spread, common to both eyes (the headset sits somewhere; both eyes move)
+           + the IPD's sd (the device's stated accuracy, else the population's 3.83 mm), the eyes
+           moving apart by it + each eye's cov(-n0) over the population's eyes
+
+The station's measurement is SPAAM's C with its total covariance S (the fit's noise, the display's
+systematic terms: :mod:`calibration.uncertainty`). Both are Gaussian, so the posterior is the
+product (the closed form, no sampling), over both eyes at once (6 values; the measurement's
+left-right covariance is the display's, through the one station camera):
+
+    S_post = (S0^-1 + S^-1)^-1,   C_post = S_post (S0^-1 C0 + S^-1 C)
+
+Where the measurement is strong (lateral sd 0.4 mm against the prior's 2.2 mm) it wins; where it
+is weak (C's depth, sd 1.5-4 mm against the prior's 2.4 mm) the posterior leans on the prior. The
+IPD follows from the posterior centres (``x_R - x_L``), its variance ``a^T S_post a``. With the
+device's IPD setting (1 mm sd on the shipped profiles) the IPD's posterior is tighter than either:
+on a 0.7 m display a 1 mm IPD error is 3 arcmin at 2 m, and SPAAM's IPD alone has sd 0.7-0.9 mm. A measurement more than 4 sd (combined) from the prior is kept but flagged: the user sits
+where the prior says nobody does, or the measurement failed.
+
+Why a posterior over C and not over the display: the display measurement's sd (0.25 % of d) is 4-8x
+below a unit's tolerance (1-2 %), so a prior would move d by a few per cent of its sd; for C's depth
+the two are comparable, and that is where the calibrated mode lost to the uncalibrated ones.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import numpy as np
+
+from arcal.conventions import EYES
+from arcal.eye import EyeModel, rotation_center_for_ipd
+from arcal.population import ADULTS, SEATING_SD_M
+
+__all__ = ["eye_prior", "joint_prior", "apply_eye_prior", "DISAGREEMENT_SD"]
+
+#: A measurement this many combined sd from the prior is flagged.
+DISAGREEMENT_SD = 4.0
+
+
+@functools.lru_cache(maxsize=8)
+def _eye_spread_cov(eye: str) -> np.ndarray:
+    """Covariance (3, 3) of ``-n0`` (C relative to N(0)) over the adult population's eyes (nc, alpha):
+    a fixed-seed Monte Carlo of 20000 eyes (deterministic)."""
+    rng = np.random.default_rng(20201214)
+    n = 20000
+    nc = np.clip(rng.normal(ADULTS.nc_mean_m, ADULTS.nc_sd_m, n), *ADULTS.nc_range_m)
+    an = np.clip(rng.normal(ADULTS.alpha_nasal_mean_rad, ADULTS.alpha_sd_rad, n), *ADULTS.alpha_range_rad)
+    ai = np.clip(rng.normal(ADULTS.alpha_inferior_mean_rad, ADULTS.alpha_sd_rad, n), *ADULTS.alpha_range_rad)
+    off = np.array([EyeModel(a, b, c).offset_straight_m(eye) for a, b, c in zip(nc, an, ai)])
+    return np.cov(-off.T)
+
+
+def eye_prior(eye: str, *, seating_sd_m=SEATING_SD_M, ipd_m: float | None = None,
+              ipd_sd_m: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """``(mean (3,), covariance (3, 3))`` of one eye's centre of rotation known without a station
+    (headset frame, m): the design eye point, the IPD (the device's setting ``ipd_m`` with its sd,
+    else the population's), the population's eye, the seating spread. The two eyes' joint prior
+    (:func:`joint_prior`) adds their correlations."""
+    C0, S0 = joint_prior(seating_sd_m=seating_sd_m, ipd_m=ipd_m, ipd_sd_m=ipd_sd_m)
+    i = EYES.index(eye)
+    return C0[3 * i:3 * i + 3], S0[3 * i:3 * i + 3, 3 * i:3 * i + 3]
+
+
+def joint_prior(*, seating_sd_m=SEATING_SD_M, ipd_m: float | None = None, ipd_sd_m: float | None = None):
+    """``(mean (6,), covariance (6, 6))`` of (C_left, C_right): where the headset sits moves both
+    eyes alike (the seating block appears off the diagonal too), an IPD error moves them apart (x:
+    -+ half of it), each eye's own nc and alpha are independent."""
+    mean_eye = EyeModel(ADULTS.nc_mean_m, ADULTS.alpha_nasal_mean_rad, ADULTS.alpha_inferior_mean_rad)
+    if ipd_m is None or ipd_sd_m is None:
+        ipd_m, ipd_sd_m = (ADULTS.ipd_mean_m if ipd_m is None else ipd_m), ADULTS.ipd_sd_m
+    C0 = np.concatenate([rotation_center_for_ipd(ipd_m, e, mean_eye) for e in EYES])
+    seat = np.diag(np.square(np.asarray(seating_sd_m, float)))
+    S0 = np.block([[seat, seat], [seat, seat]])
+    a = np.zeros(6)
+    a[0], a[3] = -0.5, 0.5  # x_L = -ipd/2, x_R = +ipd/2
+    S0 = S0 + ipd_sd_m ** 2 * np.outer(a, a)
+    S0[:3, :3] += _eye_spread_cov("left")
+    S0[3:, 3:] += _eye_spread_cov("right")
+    return C0, S0
+
+
+def apply_eye_prior(result: dict, *, device: dict | None = None, seating_sd_m=SEATING_SD_M) -> dict:
+    """Replace both eyes' ``rotation_center_m``/``_sd_m``/``_cov_m2`` in a SPAAM result (after
+    :func:`calibration.uncertainty.add_total_uncertainty`) by the joint posterior, keeping the
+    measured ones as ``rotation_center_measured_m``/``..._measured_sd_m``/``..._measured_cov_m2`` and
+    the prior as ``rotation_center_prior_m``/``..._prior_sd_m``; ``ipd_mm``/``ipd_sd_mm`` follow
+    (``ipd_measured_mm``/``ipd_measured_sd_mm`` kept). ``device``: what the headset reported
+    (:func:`calibration.capture.capture_device`: its IPD setting and stated accuracy), the IPD
+    prior where it has both. For predictions, ``rotation_center_joint_jacobian`` (6, 14: both
+    centres' response to both screens' parameters) and ``rotation_center_joint_noise_cov_m2`` (6, 6:
+    the rest of the posterior's error). Returns ``result`` with ``eye_prior`` (what was used) and,
+    where the measurement contradicts the prior, a warning in ``warnings``."""
+    Cm, Sm = [], np.zeros((6, 6))
+    for i, e in enumerate(EYES):
+        rec = result["eyes"].get(e)
+        if rec is None or rec.get("rotation_center_cov_m2") is None:
+            return result
+        C = np.asarray(rec["rotation_center_m"], float)
+        S = np.asarray(rec["rotation_center_cov_m2"], float).reshape(3, 3)
+        if not (np.all(np.isfinite(C)) and np.all(np.isfinite(S))):
+            return result
+        Cm.append(C)
+        Sm[3 * i:3 * i + 3, 3 * i:3 * i + 3] = S
+    Cm = np.concatenate(Cm)
+    X = result.get("rotation_center_cross_cov_m2")
+    if X is not None:
+        Sm[:3, 3:] = np.asarray(X, float).reshape(3, 3)
+        Sm[3:, :3] = Sm[:3, 3:].T
+    dev = device or {}
+    ipd_m, ipd_sd_m = dev.get("ipd_setting_m"), dev.get("ipd_setting_sd_m")
+    C0, S0 = joint_prior(seating_sd_m=seating_sd_m, ipd_m=ipd_m, ipd_sd_m=ipd_sd_m)
+    Sm_inv, S0_inv = np.linalg.inv(Sm), np.linalg.inv(S0)
+    S_post = np.linalg.inv(S0_inv + Sm_inv)
+    S_post = 0.5 * (S_post + S_post.T)
+    C_post = S_post @ (S0_inv @ C0 + Sm_inv @ Cm)
+    d = Cm - C0
+    maha = float(np.sqrt(d @ np.linalg.solve(Sm + S0, d)))
+    if maha > DISAGREEMENT_SD:
+        result.setdefault("warnings", []).append(
+            f"SPAAM's centres of rotation are {maha:.1f} sd from where the prior puts any user "
+            f"({np.round(d * 1e3, 1).tolist()} mm, left then right): check the session; the posterior leans on "
+            "the measurement where it is strong")
+    K = S_post @ Sm_inv
+    I_K = np.eye(6) - K
+    jac = [result["eyes"][e].get("rotation_center_display_jacobian") for e in EYES]
+    noise = [result["eyes"][e].get("rotation_center_noise_cov_m2") for e in EYES]
+    if all(j is not None for j in jac) and all(n is not None for n in noise):
+        # C_post - C_true = K J e_display + K e_noise + (I - K) e_prior: what predictions draw
+        Jd = np.zeros((6, 14))
+        Jd[:3, :7] = np.asarray(jac[0], float).reshape(3, 7)
+        Jd[3:, 7:] = np.asarray(jac[1], float).reshape(3, 7)
+        Sn = np.zeros((6, 6))
+        Sn[:3, :3], Sn[3:, 3:] = (np.asarray(n, float).reshape(3, 3) for n in noise)
+        result["rotation_center_joint_jacobian"] = K @ Jd
+        result["rotation_center_joint_noise_cov_m2"] = K @ Sn @ K.T + I_K @ S0 @ I_K.T
+    for i, e in enumerate(EYES):
+        rec = result["eyes"][e]
+        sl = slice(3 * i, 3 * i + 3)
+        rec.update({"rotation_center_measured_m": Cm[sl], "rotation_center_measured_sd_m": np.sqrt(np.diag(Sm[sl, sl])),
+                    "rotation_center_measured_cov_m2": Sm[sl, sl], "rotation_center_prior_m": C0[sl],
+                    "rotation_center_prior_sd_m": np.sqrt(np.diag(S0[sl, sl])),
+                    "rotation_center_m": C_post[sl], "rotation_center_sd_m": np.sqrt(np.diag(S_post[sl, sl])),
+                    "rotation_center_cov_m2": S_post[sl, sl], "prior_weight": I_K.diagonal()[sl]})
+    result["rotation_center_cross_cov_m2"] = S_post[:3, 3:]
+    if "ipd_mm" in result:
+        a = np.zeros(6)
+        a[0], a[3] = -1.0, 1.0
+        result["ipd_measured_mm"] = result["ipd_mm"]
+        result["ipd_measured_sd_mm"] = result.get("ipd_sd_mm")
+        result["ipd_mm"] = float(result["ipd_mm"] + a @ (C_post - Cm) * 1e3)
+        result["ipd_sd_mm"] = float(np.sqrt(max(a @ S_post @ a, 0.0)) * 1e3)
+    have_dev = ipd_m is not None and ipd_sd_m is not None
+    result["eye_prior"] = {"ipd_mm": (ipd_m if have_dev else ADULTS.ipd_mean_m) * 1e3,
+                           "ipd_sd_mm": (ipd_sd_m if have_dev else ADULTS.ipd_sd_m) * 1e3,
+                           "ipd_from": "the device's IPD setting" if have_dev else "the adult population",
+                           "nc_mean_mm": ADULTS.nc_mean_m * 1e3, "seating_sd_mm": [x * 1e3 for x in seating_sd_m],
+                           "source": "calibration.posterior"}
+    return result

@@ -1,0 +1,225 @@
+"""The error budget's coverage sweep: seeded headset units x users run through the station exactly as
+a user runs it (simulate with ``--unit-seed``, calibrate the camera with mrcal, measure the display,
+fit SPAAM), then scored against the capture's own truth (analytic scorer, every mode) and predicted
+(``predict alignment``). Counts how often the 95 % intervals cover the truth (d, IPD, each
+coordinate of C), how the modes compare, and how often the measured calibrated error falls inside
+the prediction's interval. docs/calibration.md quotes its output.
+
+    .venv/bin/python tools/error_budget_sweep.py --tasks 200 --workers 2 --out budget.jsonl
+    .venv/bin/python tools/error_budget_sweep.py --summarise budget.jsonl [--json]
+
+Users are written as TOML files and read through ``arcal.profiles.load_user`` (as a user's own
+profiles are): IPD uniform in 56-72 mm, nc in 5.5-7.5 mm, alpha (nasal, inferior) each in 0-6 deg;
+where they sit in the headset is drawn by the station (``[seating]``). Headsets alternate between the
+shipped profiles with a ``[tolerance]`` section (hololens1, vr07); unit K of each is drawn as
+``arcal station simulate --unit-seed K`` does. Each task appends one JSON line, so a killed sweep
+keeps what it finished (``--out`` is appended to; finished task indices are skipped).
+
+Truth (truth.json) is read here, by the check, after the measurement; never by it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+HEADSETS = ("hololens1", "vr07")
+DEPTHS_M = (0.5, 1.0, 2.0)
+MODES = ("conventional", "fine-tuned", "gaze-contingent", "calibrated")
+
+
+def _user_toml(k: int, rng) -> str:
+    ipd = rng.uniform(56, 72)
+    nc = rng.uniform(5.5, 7.5)
+    a = rng.uniform(0, 6, 2)
+    return f'name = "sweep{k}"\nipd = "{ipd:.3f}mm"\nnc = "{nc:.3f}mm"\nalpha = "{a[0]:.3f}deg,{a[1]:.3f}deg"\n'
+
+
+def run_task(k: int) -> dict:
+    os.environ.setdefault("LP_NUM_THREADS", "1")
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(1):
+        return _run_task(k)
+
+
+def _run_task(k: int) -> dict:
+    import cv2
+
+    cv2.setNumThreads(1)
+    from arcal.calfile import load_calibration
+    from arcal.conventions import EYES
+    from arcal.modes import TUNING_NOISE_ARCMIN, TrackerSettings, build_render_configs
+    from arcal.pipeline.alignment import predict_alignment
+    from arcal.pipeline.demo import calibrate_station_camera, measure_and_fit
+    from arcal.pipeline.evaluate import evaluate
+    from arcal.profiles import load_headset, load_station, load_user
+    from calibration.capture import load_capture
+    from simulation.station import simulate_station
+    from simulation.truth import load_capture_truth
+
+    rng = np.random.default_rng([20261214, k])
+    hs_name = HEADSETS[k % len(HEADSETS)]
+    with tempfile.TemporaryDirectory(prefix="arcal-budget-") as td:
+        td = Path(td)
+        (td / "user.toml").write_text(_user_toml(k, rng))
+        headset = load_headset(hs_name).draw_unit(0, k)  # arcal station simulate --unit-seed k
+        user = load_user(str(td / "user.toml"))
+        station = load_station("default")
+        simulate_station(headset, user, station, td / "cap", seed=1000 + k, quiet=True)
+        cap = load_capture(td / "cap")
+        cam = calibrate_station_camera(cap, quiet=True)
+        (td / "cam.cameramodel").write_text(cam.cameramodel_text())
+        meas, cal_rec, fits, eyes = measure_and_fit(cap, cam.model, td, camera_path=td / "cam.cameramodel", quiet=True)
+        cal = load_calibration(td / "calibration.json")
+        # --- the check: truth read only from here on
+        t_headset, t_user, truth = load_capture_truth(td / "cap")
+        row = {"task": k, "headset": hs_name, "unit": k, "user_ipd_mm": t_user.ipd_m * 1e3,
+               "user_nc_mm": t_user.model.nc_m * 1e3,
+               "user_alpha_deg": [math.degrees(t_user.model.alpha_nasal_rad), math.degrees(t_user.model.alpha_inferior_rad)],
+               "eye_position_mm": [x * 1e3 for x in truth["frames"]["eyes_origin_in_headset_m"]],
+               "slip_mm": [x * 1e3 for x in truth["frames"]["slip_m"]], "spaam_model": fits["left"].model}
+        for i, e in enumerate(EYES):
+            f = meas.left if e == "left" else meas.right
+            d_true = truth["display"][e]["distance_m"]
+            row[f"d_{e}_error_mm"] = (f.distance_m - d_true) * 1e3
+            row[f"d_{e}_sd_mm"] = f.distance_sd_m * 1e3
+            row[f"d_{e}_intrinsics_sd_mm"] = (f.intrinsics_distance_sd_m or 0.0) * 1e3
+            cen_err = (f.screen.center_m - np.asarray(truth["display"][e]["center_m"])) * 1e3
+            row[f"screen_{e}_center_error_mm"] = cen_err.tolist()
+            row[f"screen_{e}_center_sd_mm"] = (f.center_sd_m * 1e3).tolist()
+            C = np.asarray(cal["raw"]["eyes"][e]["rotation_center_m"])
+            Ct = np.asarray(truth["user"]["rotation_centers_m"][i])
+            row[f"C_{e}_error_mm"] = ((C - Ct) * 1e3).tolist()
+            row[f"C_{e}_sd_mm"] = (np.asarray(cal["raw"]["eyes"][e]["rotation_center_sd_m"]) * 1e3).tolist()
+            row[f"C_{e}_display_sd_mm"] = (np.asarray(cal["raw"]["eyes"][e]["rotation_center_display_sd_m"]) * 1e3).tolist()
+        row["ipd_error_mm"] = cal["raw"]["ipd_mm"] - t_user.ipd_m * 1e3
+        row["ipd_sd_mm"] = cal["raw"]["ipd_sd_mm"]
+        # scored against the capture's truth, analytic, as `arcal score --capture --analytic-only`
+        tracker = TrackerSettings()
+        configs = build_render_configs(MODES, nominal=t_headset.nominal_display(), true_viewer=t_user.viewer(),
+                                       true_display=t_headset.true_display(), ipd_setting_m=t_user.ipd_setting_m,
+                                       calibration=cal, tracker=tracker, tuning_noise_arcmin=TUNING_NOISE_ARCMIN,
+                                       rng=np.random.default_rng([k, 7]))
+        ev = evaluate(configs, true_viewer=t_user.viewer(), true_display=t_headset.true_display(), depths_m=DEPTHS_M,
+                      seed=k, rendered=False, quiet=True, pictures=False)
+        row["scores"] = [{"mode": r["mode"], "depth_m": r["depth_m"], "disparity_error_arcmin": r["disparity_error_arcmin"],
+                          "misalignment_left_arcmin": r["misalignment_left_arcmin"],
+                          "misalignment_right_arcmin": r["misalignment_right_arcmin"]} for r in ev.records]
+        pred = predict_alignment(cal, DEPTHS_M, tracker=tracker, seed=k, slip_sd_m=station.slip_sd_m)
+        row["predicted"] = [{"depth_m": p["depth_m"], "disparity_error_arcmin": p["disparity_error_arcmin"],
+                             "ci95": p["disparity_error_ci95_arcmin"],
+                             "misalignment_ci95": p["misalignment_ci95_arcmin"]} for p in pred]
+    return row
+
+
+def _done(path: Path) -> set:
+    if not path.exists():
+        return set()
+    out = set()
+    for line in path.read_text().splitlines():
+        try:
+            out.add(json.loads(line)["task"])
+        except (ValueError, KeyError):
+            continue
+    return out
+
+
+def summarise(rows: list[dict]) -> dict:
+    z = {"d": [], "ipd": [], "C_x": [], "C_y": [], "C_z": [], "screen_x": [], "screen_y": []}
+    for r in rows:
+        for e in ("left", "right"):
+            z["d"].append(r[f"d_{e}_error_mm"] / r[f"d_{e}_sd_mm"])
+            for j, ax in enumerate("xyz"):
+                z[f"C_{ax}"].append(r[f"C_{e}_error_mm"][j] / r[f"C_{e}_sd_mm"][j])
+            for j, ax in enumerate("xy"):
+                z[f"screen_{ax}"].append(r[f"screen_{e}_center_error_mm"][j] / r[f"screen_{e}_center_sd_mm"][j])
+        z["ipd"].append(r["ipd_error_mm"] / r["ipd_sd_mm"])
+    cover = {k: {"n": len(v), "coverage_95": float(np.mean(np.abs(v) <= 1.959964)), "z_sd": float(np.std(v)),
+                 "z_mean": float(np.mean(v))} for k, v in z.items()}
+    modes = {}
+    per_unit_ok, inside, mis_inside, n_pred = [], [], [], 0
+    by_hs = {}
+    for r in rows:
+        s = {(x["mode"], x["depth_m"]): x for x in r["scores"]}
+        for (m, dep), x in s.items():
+            if x["disparity_error_arcmin"] is not None:
+                by_hs.setdefault((r["headset"], m, dep), []).append(x["disparity_error_arcmin"])
+        for p in r["predicted"]:
+            cal = s.get(("calibrated", p["depth_m"]))
+            gc = s.get(("gaze-contingent", p["depth_m"]))
+            if cal is None or cal["disparity_error_arcmin"] is None:
+                continue
+            n_pred += 1
+            lo, hi = p["ci95"]
+            inside.append(lo <= cal["disparity_error_arcmin"] <= hi)
+            ml, mr = p["misalignment_ci95"]["left"], p["misalignment_ci95"]["right"]
+            mis_inside.append(ml[0] <= cal["misalignment_left_arcmin"] <= ml[1])
+            mis_inside.append(mr[0] <= cal["misalignment_right_arcmin"] <= mr[1])
+            if gc is not None and gc["disparity_error_arcmin"] is not None:
+                per_unit_ok.append(cal["disparity_error_arcmin"] <= gc["disparity_error_arcmin"] + 0.1)
+    for (hs, m, dep), v in sorted(by_hs.items()):
+        modes.setdefault(hs, {}).setdefault(str(dep), {})[m] = {"mean_arcmin": float(np.mean(v)), "n": len(v)}
+    best = {hs: {dep: min(d, key=lambda m: d[m]["mean_arcmin"]) for dep, d in v.items()} for hs, v in modes.items()}
+    return {"n_tasks": len(rows), "coverage": cover, "mode_means": modes, "best_mode": best,
+            "calibrated_within_gc_plus_0p1_share": float(np.mean(per_unit_ok)) if per_unit_ok else None,
+            "prediction_interval_coverage": float(np.mean(inside)) if inside else None,
+            "misalignment_interval_coverage": float(np.mean(mis_inside)) if mis_inside else None,
+            "n_predictions": n_pred}
+
+
+def _table(summary: dict) -> str:
+    lines = ["| estimate | n | 95 % coverage | z mean | z sd |", "|---|---|---|---|---|"]
+    for k, c in summary["coverage"].items():
+        lines.append(f"| {k} | {c['n']} | {100 * c['coverage_95']:.1f} % | {c['z_mean']:+.2f} | {c['z_sd']:.2f} |")
+    lines.append("")
+    lines.append("| headset | depth (m) | " + " | ".join(MODES) + " |")
+    lines.append("|---|---|" + "---|" * len(MODES))
+    for hs, v in summary["mode_means"].items():
+        for dep, d in v.items():
+            lines.append(f"| {hs} | {dep} | " + " | ".join(f"{d[m]['mean_arcmin']:.3f}" if m in d else "-"
+                                                       for m in MODES) + " |")
+    lines.append("")
+    for k in ("calibrated_within_gc_plus_0p1_share", "prediction_interval_coverage", "misalignment_interval_coverage"):
+        v = summary[k]
+        lines.append(f"- {k}: {'-' if v is None else f'{100 * v:.1f} %'}")
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--tasks", type=int, default=200, help="number of (unit, user) tasks (default 200)")
+    ap.add_argument("--first", type=int, default=0, help="first task index (default 0)")
+    ap.add_argument("--workers", type=int, default=2, help="worker processes (default 2)")
+    ap.add_argument("--out", default="budget.jsonl", help="JSON lines, appended to (default budget.jsonl)")
+    ap.add_argument("--summarise", metavar="JSONL", help="summarise a finished (or partial) sweep and exit")
+    ap.add_argument("--json", action="store_true", help="with --summarise: print JSON, not tables")
+    args = ap.parse_args(argv)
+    if args.summarise:
+        rows = [json.loads(x) for x in Path(args.summarise).read_text().splitlines() if x.strip()]
+        s = summarise(rows)
+        print(json.dumps(s, indent=1) if args.json else _table(s))
+        return 0
+    out = Path(args.out)
+    todo = [k for k in range(args.first, args.first + args.tasks) if k not in _done(out)]
+    print(f"{len(todo)} tasks to run ({args.tasks - len(todo)} already in {out})", file=sys.stderr)
+    import multiprocessing as mp
+
+    ctx = mp.get_context("spawn")
+    with ctx.Pool(args.workers, maxtasksperchild=20) as pool, open(out, "a") as f:
+        for i, row in enumerate(pool.imap_unordered(run_task, todo)):
+            f.write(json.dumps(row) + "\n")
+            f.flush()
+            print(f"task {row['task']} done ({i + 1}/{len(todo)})", file=sys.stderr, flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
