@@ -311,6 +311,10 @@ class StationProfile:
     #: SPAAM session and use
     seating_sd_m: tuple = (0.0, 0.0, 0.0)
     slip_sd_m: float = 0.0
+    #: the tracker's error of each SPAAM world point, 1 sd per axis (m)
+    tracking_noise_m: float = 0.0
+    #: the station camera's lens, OpenCV's (k1, k2, p1, p2, k3); zeros: a pinhole
+    distortion: tuple = (0.0, 0.0, 0.0, 0.0, 0.0)
 
     @property
     def K(self) -> np.ndarray:
@@ -405,6 +409,10 @@ def load_station(name_or_path: str = "default") -> StationProfile:
     if not (0 <= pp[0] <= W and 0 <= pp[1] <= H):
         raise InputError(f"({pp[0]:g}, {pp[1]:g}) px lies outside the {W} x {H} px image", source=src,
                          field="camera.principal_px")
+    dist_coeffs = c.get("distortion", lambda v: tuple(float(x) for x in _list(v)), (0.0,) * 5)
+    if len(dist_coeffs) != 5 or not all(math.isfinite(x) and abs(x) <= 1.0 for x in dist_coeffs):
+        raise InputError("expected OpenCV's 5 coefficients k1, k2, p1, p2, k3, each within +-1", source=src,
+                         field="camera.distortion")
     positions = dm.get("positions", lambda v: np.array([parse_vector_m(str(x), name="value") for x in _list(v)]),
                        np.zeros((1, 3)))
     if len(positions) < 2:
@@ -441,6 +449,9 @@ def load_station(name_or_path: str = "default") -> StationProfile:
     if not (0.0 <= slip_sd <= 0.005):
         raise InputError(f"{slip_sd * 1e3:g} mm (expected 0 to 5 mm)", source=src, field="seating.slip_sd")
     noise = limits.ALIGNMENT_NOISE_PX.check(s.get("noise_px", _number, 2.0), source=src, field="spaam.noise_px")
+    tracking = s.get("tracking_noise", _length, 0.0)
+    if not (0.0 <= tracking <= 0.01):
+        raise InputError(f"{tracking * 1e3:g} mm (expected 0 to 10 mm)", source=src, field="spaam.tracking_noise")
     depths = s.get("depths", lambda v: np.array([parse_length_m(str(x), name="value") for x in _list(v)]),
                    np.array([0.5, 1.0, 1.5, 2.0]))
     if len(depths) < 1 or len(depths) > 1000:
@@ -462,6 +473,8 @@ def load_station(name_or_path: str = "default") -> StationProfile:
                                                                source=src, field="spaam.alignments_per_eye")),
         alignment_noise_px=noise,
         alignment_depths_m=depths,
+        tracking_noise_m=float(tracking),
+        distortion=dist_coeffs,
         camera_roll_rad=float(roll),
         pose_position_sd_m=float(pos_sd),
         pose_rotation_sd_rad=float(rot_sd),

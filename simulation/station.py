@@ -53,7 +53,7 @@ def _progress(msg: str, quiet: bool):
     progress(msg, quiet=quiet)
 
 
-def board_poses(n: int, board: CharucoBoard, K, size_px, rng) -> list[np.ndarray]:
+def board_poses(n: int, board: CharucoBoard, K, size_px, rng, *, start: int = 0) -> list[np.ndarray]:
     """``n`` well-spread board poses (4x4, board -> camera, OpenCV) for intrinsics calibration: the
     board's centre on a 4 x 3 grid over the image (then at random), 0.5-0.85 m away, tilted up to
     40 degrees, so that corners reach the image's edges."""
@@ -62,7 +62,7 @@ def board_poses(n: int, board: CharucoBoard, K, size_px, rng) -> list[np.ndarray
     grid = [(u, v) for v in (0.25, 0.5, 0.75) for u in (0.22, 0.41, 0.59, 0.78)]
     Kinv = np.linalg.inv(K)
     bw, bh = board.size_m
-    for i in range(n):
+    for i in range(start, start + n):
         u, v = grid[i % len(grid)] if i < len(grid) else rng.uniform(0.2, 0.8, 2)
         dist = rng.uniform(0.5, 0.85)
         ray = Kinv @ np.array([u * W, v * H, 1.0])
@@ -104,6 +104,20 @@ def seat_user(user: UserProfile, station: StationProfile, seed: int, headset: He
             replace(user, eye_position_m=tuple(map(float, pos + slip))))
 
 
+#: how many times the simulated operator retakes an intrinsics photo with no board found
+MAX_RETAKES = 5
+
+
+def _board_found(img, board) -> bool:
+    from targets.charuco import NoBoardFound, detect_charuco
+
+    try:
+        detect_charuco(img, board)
+    except NoBoardFound:
+        return False
+    return True
+
+
 def _quad_pose_for_screen(screen) -> np.ndarray:
     """Pose (4x4, headset) of a textured quad lying on ``screen``: origin at its top-left outer corner,
     x along the screen's columns, y along its rows."""
@@ -127,7 +141,11 @@ def simulate_station(headset: HeadsetProfile, user: UserProfile, station: Statio
     pattern = DisplayPattern.fit(headset.width_px, headset.height_px, station.pattern_square_px,
                                  station.pattern_marker_fraction)
     renderer = get_renderer()
-    cam = MatrixCamera(gl_projection_from_K(K, W, H, znear_m=0.01, zfar_m=50.0))
+    from simulation.lens import StationLens
+
+    lens = StationLens(K, station.distortion, (W, H))  # the camera is not a pinhole: rendered wider, warped
+    Wr, Hr = lens.size_render
+    cam = MatrixCamera(gl_projection_from_K(lens.K_render, Wr, Hr, znear_m=0.01, zfar_m=50.0))
     manifest = {
         "arcal": "station-capture", "version": 1, "created_by": "arcal station simulate",
         "headset": headset.name, "station": station.name,
@@ -148,10 +166,18 @@ def simulate_station(headset: HeadsetProfile, user: UserProfile, station: Statio
         board_node = scene.add(textured_quad(board.image(160), *board.size_m))
         cam_node = scene.add(cam, pose=pose_gl_from_cv(np.eye(3), np.zeros(3)))
         poses = board_poses(station.intrinsics_images, board, K, (W, H), rng)
+        retakes = 0
         for i, T in enumerate(poses):
             _progress(f"station: intrinsics image {i + 1}/{len(poses)}", quiet)
-            scene.set_pose(board_node, T)
-            img = renderer.render(scene, cam_node, size_px=(W, H))
+            for attempt in range(MAX_RETAKES + 1):
+                scene.set_pose(board_node, T)
+                img = lens.distort(renderer.render(scene, cam_node, size_px=(Wr, Hr)))
+                # an operator retakes a photo whose board the detector cannot find (a board turned
+                # too far for its markers): the same place, a pose drawn again
+                if _board_found(img, board) or attempt == MAX_RETAKES:
+                    break
+                retakes += 1
+                T = board_poses(1, board, K, (W, H), rng, start=len(poses) + retakes)[0]
             name = f"intrinsics/{i:03d}.png"
             Image.fromarray(img).save(tmp / name, compress_level=PNG_COMPRESS_LEVEL)
             manifest["intrinsics"].append({"image": name})
@@ -174,7 +200,7 @@ def simulate_station(headset: HeadsetProfile, user: UserProfile, station: Statio
                 roll = rng.uniform(-station.camera_roll_rad, station.camera_roll_rad)
                 R_true = R_HEAD_CAM_FORWARD @ Rotation.from_rotvec([0.0, 0.0, roll]).as_matrix()
                 node = dscene.add(cam, pose=pose_gl_from_cv(R_true, pos))
-                img = renderer.render(dscene, node, size_px=(W, H))
+                img = lens.distort(renderer.render(dscene, node, size_px=(Wr, Hr)))
                 dscene.remove_node(node)
                 name = f"display/{eye}_{j:02d}.png"
                 Image.fromarray(img).save(tmp / name, compress_level=PNG_COMPRESS_LEVEL)
@@ -205,7 +231,7 @@ def simulate_station(headset: HeadsetProfile, user: UserProfile, station: Statio
             "unit": {"distance_scale": headset.distance_scale, "pitch_scale": headset.pitch_scale,
                      "separation_offset_m": headset.separation_offset_m, "offsets_m": headset.offsets_m,
                      "rotations_rad": headset.rotations_rad},
-            "camera_K": K,
+            "camera_K": K, "camera_distortion_opencv": station.distortion,
             "display": {eye: {"center_m": display.screen(eye).center_m, "R_head_screen": display.screen(eye).R_head_screen,
                               "pitch_m": display.screen(eye).pitch_m,
                               "distance_m": float(display.screen(eye).distance_from(np.zeros(3)))} for eye in EYES},

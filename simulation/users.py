@@ -53,7 +53,8 @@ def station_alignments(user, display, station, rng):
     (:func:`simulate_alignments` instead aligns given points, once, and drops those off the screen).
     For each eye, physical points X at the station's depths spread over the
     screen; the user fixates X with N(theta(X)) and aligns the screen pixel where N->X meets the true
-    screen, with Gaussian noise. Returns rows ``(eye, u_px, v_px, x_m, y_m, z_m)``."""
+    screen, with Gaussian noise; the tracker reports X off by the station's ``tracking_noise`` per
+    axis. Returns rows ``(eye, u_px, v_px, x_m, y_m, z_m)``.""" 
     viewer = user.viewer()
     rows = []
     for i, eye in enumerate(EYES):
@@ -77,6 +78,8 @@ def station_alignments(user, display, station, rng):
             q = scr.point_to_pixel(scr.intersect(N[i], X)) + rng.normal(0.0, station.alignment_noise_px, 2)
             if not (0 <= q[0] <= scr.width_px - 1 and 0 <= q[1] <= scr.height_px - 1):
                 continue
-            rows.append((eye, q[0], q[1], *X))
+            # the point as the tracker reports it: off by its noise (the user aligned the true point)
+            X_rec = X + rng.normal(0.0, station.tracking_noise_m, 3) if station.tracking_noise_m > 0 else X
+            rows.append((eye, q[0], q[1], *X_rec))
             k += 1
     return rows
