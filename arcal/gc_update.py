@@ -3,9 +3,14 @@
 The matrices are those of :meth:`arcal.display.VirtualScreen.gl_view` / ``gl_projection`` at
 :func:`arcal.eye.no_parallax_point`; this module only lays them out for a renderer:
 
-- :meth:`GCUpdater.update_batch`: many frames, computed by those (broadcasting) methods in
-  cache-sized chunks, stored as ``dtype`` (default float32, what OpenGL takes) in ``(n, 2, 4, 4)``
-  arrays (frame, eye, row, column), or into arrays given as ``out``;
+- :meth:`GCUpdater.update_batch`: many frames in cache-sized chunks, stored as ``dtype`` (default
+  float32, what OpenGL takes) in ``(n, 2, 4, 4)`` arrays (frame, eye, row, column), or into arrays
+  given as ``out``. For a fixed screen every entry of both matrices is affine in the eye point
+  (the view's translation is ``-M^T N``; Kooima's ``d/hw``, ``d/hh``, ``-fx/hw``, ``fy/hh`` are
+  affine in N because d and the foot (fx, fy) are), so a frame is ``A + (N - C) B``: one small
+  matrix product per chunk, with A (32,) and B (3, 32) taken from those broadcasting methods at C
+  and C + 1 cm steps (exact for an affine map up to rounding; tests hold the result to the
+  methods at 1e-12);
 - :meth:`GCUpdater.update`: one frame of both eyes in plain Python floats (a numpy call costs more
   than the whole frame's arithmetic), each matrix as 16 floats in OpenGL's column-major order,
   ready for ``glUniformMatrix4fv``. Its arithmetic is the same closed form written out; tests hold it
@@ -20,7 +25,7 @@ import math
 
 import numpy as np
 
-from arcal.conventions import EYES, T_GL_CV
+from arcal.conventions import EYES, T_GL_CV, apply_gaze_rotation
 from arcal.display import Display
 from arcal.errors import ArcalValueError
 from arcal.eye import no_parallax_point
@@ -57,6 +62,22 @@ class GCUpdater:
         n, f = self.znear, self.zfar
         self._A = -(f + n) / (f - n)
         self._B = -2 * f * n / (f - n)
+        # the batch path's affine coefficients: matrices(N) = A + (N - C) @ B
+        h = 0.01
+        for e in self._eyes:
+            C = np.asarray(e["C"])
+            pts = C + np.vstack([np.zeros(3), h * np.eye(3)])
+            F = np.concatenate([e["screen"].gl_view(pts).reshape(4, 16),
+                                e["screen"].gl_projection(pts, znear_m=n, zfar_m=f).reshape(4, 16)], axis=1)
+            e["A"] = F[0]
+            B = (F[1:] - F[0]) / h
+            # only 7 of the 32 entries move with N (the view's translation, P00, P11, P02, P12);
+            # the others are the same in every frame (their differences are exactly zero)
+            e["idx_v"] = np.flatnonzero(np.any(B[:, :16] != 0.0, axis=0))
+            e["idx_p"] = np.flatnonzero(np.any(B[:, 16:] != 0.0, axis=0))
+            e["Bv"], e["Bp"] = B[:, e["idx_v"]], B[:, 16 + e["idx_p"]]
+            e["Av"], e["Ap"] = F[0, :16].reshape(4, 4), F[0, 16:].reshape(4, 4)
+            e["n0_arr"] = np.asarray(e["n0"])
 
     # -- one frame, plain floats ------------------------------------------------------------------
     def _eye(self, k, th, tv):
@@ -123,6 +144,21 @@ class GCUpdater:
         return Vs, Ps
 
     def _fill(self, g, Vs, Ps, a, b):
+        if not (Vs.flags.c_contiguous and Ps.flags.c_contiguous):
+            return self._fill_reference(g, Vs, Ps, a, b)
+        n = Vs.shape[0]
+        Vf, Pf = Vs.reshape(n, 2, 16), Ps.reshape(n, 2, 16)
+        for k, e in enumerate(self._eyes):
+            D = apply_gaze_rotation(g[a:b, k, 0], g[a:b, k, 1], e["n0_arr"])  # N - C (Eq. 2)
+            Vs[a:b, k] = e["Av"]  # the constant entries (and the moving ones at C) ...
+            Ps[a:b, k] = e["Ap"]
+            iv, ip = e["idx_v"], e["idx_p"]
+            # ... then the moving entries, computed in float64 and rounded once
+            Vf[a:b, k, iv] = e["A"][iv] + D @ e["Bv"]
+            Pf[a:b, k, ip] = e["A"][16 + ip] + D @ e["Bp"]
+
+    def _fill_reference(self, g, Vs, Ps, a, b):
+        """The batch path through the screen methods themselves (the affine kernel's oracle)."""
         for k, e in enumerate(self._eyes):
             scr = e["screen"]
             N = no_parallax_point(np.asarray(e["C"]), g[a:b, k, 0], g[a:b, k, 1], e["model"], EYES[k])

@@ -38,8 +38,8 @@ import functools
 
 import numpy as np
 
-from arcal.conventions import EYES
-from arcal.eye import EyeModel, rotation_center_for_ipd
+from arcal.conventions import EYES, euler
+from arcal.eye import EyeModel, eye_sign, rotation_center_for_ipd
 from arcal.population import ADULTS, SEATING_SD_M
 
 __all__ = ["eye_prior", "joint_prior", "apply_eye_prior", "DISAGREEMENT_SD"]
@@ -57,7 +57,10 @@ def _eye_spread_cov(eye: str) -> np.ndarray:
     nc = np.clip(rng.normal(ADULTS.nc_mean_m, ADULTS.nc_sd_m, n), *ADULTS.nc_range_m)
     an = np.clip(rng.normal(ADULTS.alpha_nasal_mean_rad, ADULTS.alpha_sd_rad, n), *ADULTS.alpha_range_rad)
     ai = np.clip(rng.normal(ADULTS.alpha_inferior_mean_rad, ADULTS.alpha_sd_rad, n), *ADULTS.alpha_range_rad)
-    off = np.array([EyeModel(a, b, c).offset_straight_m(eye) for a, b, c in zip(nc, an, ai)])
+    # EyeModel.offset_straight_m, vectorised: R(-alpha) (0, 0, -nc) with alpha's Euler triple
+    # (-inferior, sign(eye) nasal, 0) (tests/test_error_budget.py checks it against EyeModel)
+    R = euler(ai, -eye_sign(eye) * an, np.zeros(n))
+    off = R[..., :, 2] * -nc[:, None]
     return np.cov(-off.T)
 
 

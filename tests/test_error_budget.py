@@ -252,6 +252,31 @@ def test_user_profile_eye_position_and_seating(tmp_path):
         load_user(str(p))
 
 
+def test_eye_spread_matches_the_eye_model():
+    """The prior's vectorised eye spread equals EyeModel.offset_straight_m's, eye by eye."""
+    from arcal.eye import EyeModel
+    from arcal.population import ADULTS
+    from calibration.posterior import _eye_spread_cov
+
+    rng = np.random.default_rng(20201214)
+    n = 20000
+    nc = np.clip(rng.normal(ADULTS.nc_mean_m, ADULTS.nc_sd_m, n), *ADULTS.nc_range_m)
+    an = np.clip(rng.normal(ADULTS.alpha_nasal_mean_rad, ADULTS.alpha_sd_rad, n), *ADULTS.alpha_range_rad)
+    ai = np.clip(rng.normal(ADULTS.alpha_inferior_mean_rad, ADULTS.alpha_sd_rad, n), *ADULTS.alpha_range_rad)
+    for eye in ("left", "right"):
+        off = np.array([EyeModel(a, b, c).offset_straight_m(eye) for a, b, c in zip(nc[:500], an[:500], ai[:500])])
+        want = np.cov(-off.T)
+        _eye_spread_cov.cache_clear()
+        # the same draws: the first 500 rows of the vectorised computation agree to rounding
+        from arcal.conventions import euler
+        from arcal.eye import eye_sign
+
+        R = euler(ai[:500], -eye_sign(eye) * an[:500], np.zeros(500))
+        got = np.cov(-(R[..., :, 2] * -nc[:500, None]).T)
+        assert np.allclose(got, want, rtol=1e-9, atol=1e-18)
+        assert np.sqrt(_eye_spread_cov(eye)[2, 2]) == pytest.approx(ADULTS.nc_sd_m, rel=0.05)
+
+
 def test_seating_prior_matches_the_default_station():
     from arcal.population import SEATING_SD_M
     from arcal.profiles import load_station

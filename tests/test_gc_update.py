@@ -83,6 +83,31 @@ def test_batch_spans_chunks_and_threads_and_fills_given_arrays():
     np.testing.assert_array_equal(out[0], one[0].astype(np.float32))
 
 
+def test_affine_kernel_equals_the_screen_methods_on_tilted_screens():
+    """The batch path's affine kernel (A + (N - C) B) against the screen methods through the
+    reference path, on screens turned up to 10 deg and gaze up to 60 deg, and the reference path
+    taken for output arrays that are not contiguous."""
+    from scipy.spatial.transform import Rotation
+
+    from arcal.display import Display, VirtualScreen
+
+    rng = np.random.default_rng(5)
+    scr = [VirtualScreen(np.array([sx * 0.03, 0.002, -0.9]), Rotation.from_rotvec(rng.normal(0, 0.08, 3)).as_matrix()
+                         @ np.diag([1.0, -1.0, -1.0]), 1440, 1600, 6e-4) for sx in (-1, 1)]
+    v, _ = _setup(7)
+    up = GCUpdater(v, Display(*scr))
+    g = rng.uniform(-1.05, 1.05, (5000, 2, 2))
+    V, P = up.update_batch(g, dtype=np.float64, threads=1)
+    Vr, Pr = np.empty_like(V), np.empty_like(P)
+    up._fill_reference(g, Vr, Pr, 0, len(g))
+    np.testing.assert_allclose(V, Vr, atol=1e-14, rtol=0)
+    np.testing.assert_allclose(P, Pr, atol=1e-12, rtol=0)
+    big = (np.zeros((5000, 2, 4, 8)), np.zeros((5000, 2, 4, 8)))
+    Vn, Pn = up.update_batch(g, dtype=np.float64, out=(big[0][..., :4], big[1][..., :4]))
+    np.testing.assert_array_equal(Vn, Vr)
+    np.testing.assert_array_equal(Pn, Pr)
+
+
 def test_bad_gaze_is_refused():
     v, disp = _setup(3)
     up = GCUpdater(v, disp)

@@ -175,6 +175,56 @@ def summarise(rows: list[dict]) -> dict:
             "n_predictions": n_pred}
 
 
+def budget(rows: list[dict]) -> list[dict]:
+    """The error budget per headset: each source's measured magnitude (median over the sweep's
+    units and users) and its effect on disparity at 0.5, 1 and 2 m by the closed forms of
+    docs/conventions.md (an IPD error e: e |1/z - 1/d|; a common depth error dz of both centres:
+    IPD dz |1/z^2 - 1/(z d)|), d the headset's virtual-image distance, IPD 64 mm."""
+    out = []
+    for hs in sorted({r["headset"] for r in rows}):
+        R = [r for r in rows if r["headset"] == hs]
+        from arcal.profiles import load_headset
+
+        d = load_headset(hs).distance_m
+
+        def med(f):
+            return float(np.median([f(r) for r in R]))
+
+        def eff_ipd(e_mm):
+            return [e_mm * 1e-3 * abs(1 / z - 1 / d) * 60 * 180 / math.pi for z in DEPTHS_M]
+
+        def eff_depth(dz_mm):
+            return [0.064 * dz_mm * 1e-3 * abs(1 / z ** 2 - 1 / (z * d)) * 60 * 180 / math.pi for z in DEPTHS_M]
+
+        both = ("left", "right")
+        d_int = med(lambda r: np.mean([r[f"d_{e}_intrinsics_sd_mm"] for e in both]))
+        d_tot = med(lambda r: np.mean([r[f"d_{e}_sd_mm"] for e in both]))
+        c_disp_x = med(lambda r: np.mean([r[f"C_{e}_display_sd_mm"][0] for e in both]))
+        c_disp_z = med(lambda r: np.mean([r[f"C_{e}_display_sd_mm"][2] for e in both]))
+        c_x = med(lambda r: np.mean([r[f"C_{e}_sd_mm"][0] for e in both]))
+        c_z = med(lambda r: np.mean([r[f"C_{e}_sd_mm"][2] for e in both]))
+        ipd = med(lambda r: r["ipd_sd_mm"])
+        out += [
+            {"headset": hs, "source": "station camera intrinsics (mrcal covariance)", "effect_on": "d (sd, mm)",
+             "magnitude": d_int, "disparity_arcmin": None},
+            {"headset": hs, "source": "display fit in total (rig poses, detector, intrinsics)", "effect_on": "d (sd, mm)",
+             "magnitude": d_tot, "disparity_arcmin": None},
+            {"headset": hs, "source": "the measured display, carried into C", "effect_on": "C x / z (sd, mm)",
+             "magnitude": [c_disp_x, c_disp_z], "disparity_arcmin": eff_depth(c_disp_z)},
+            {"headset": hs, "source": "C in total (SPAAM noise 2 px, tracking 0.5 mm, display; posterior)",
+             "effect_on": "C x / z (sd, mm)", "magnitude": [c_x, c_z], "disparity_arcmin": eff_depth(c_z)},
+            {"headset": hs, "source": "IPD in total (posterior with the device's setting)", "effect_on": "IPD (sd, mm)",
+             "magnitude": ipd, "disparity_arcmin": eff_ipd(ipd)},
+            {"headset": hs, "source": "re-wear slip (assumed 0.5 mm per axis)", "effect_on": "C z (sd, mm)",
+             "magnitude": 0.5, "disparity_arcmin": eff_depth(0.5)},
+            {"headset": hs, "source": "seating without a calibration (1, 1, 2 mm)", "effect_on": "C z (sd, mm)",
+             "magnitude": 2.0, "disparity_arcmin": eff_depth(2.0)},
+            {"headset": hs, "source": "device IPD setting without a calibration", "effect_on": "IPD (sd, mm)",
+             "magnitude": 1.0, "disparity_arcmin": eff_ipd(1.0)},
+        ]
+    return out
+
+
 def _table(summary: dict) -> str:
     lines = ["| estimate | n | 95 % coverage | z mean | z sd |", "|---|---|---|---|---|"]
     for k, c in summary["coverage"].items():
@@ -190,6 +240,13 @@ def _table(summary: dict) -> str:
     for k in ("calibrated_within_gc_plus_0p1_share", "prediction_interval_coverage", "misalignment_interval_coverage"):
         v = summary[k]
         lines.append(f"- {k}: {'-' if v is None else f'{100 * v:.1f} %'}")
+    if summary.get("budget"):
+        lines += ["", "| headset | source | on | magnitude | disparity at 0.5 / 1 / 2 m (arcmin) |", "|---|---|---|---|---|"]
+        for b in summary["budget"]:
+            m = b["magnitude"]
+            mag = " / ".join(f"{x:.2f}" for x in m) if isinstance(m, list) else f"{m:.2f}"
+            dis = "-" if b["disparity_arcmin"] is None else " / ".join(f"{x:.2f}" for x in b["disparity_arcmin"])
+            lines.append(f"| {b['headset']} | {b['source']} | {b['effect_on']} | {mag} | {dis} |")
     return "\n".join(lines)
 
 
@@ -205,6 +262,7 @@ def main(argv=None) -> int:
     if args.summarise:
         rows = [json.loads(x) for x in Path(args.summarise).read_text().splitlines() if x.strip()]
         s = summarise(rows)
+        s["budget"] = budget(rows)
         print(json.dumps(s, indent=1) if args.json else _table(s))
         return 0
     out = Path(args.out)
