@@ -11,7 +11,11 @@ A mode is three choices (paper Sec. 5-6, DESIGN.md "Rendering modes"):
 - the **image adjustment**: ``none``, or ``image-separation``: the user shifts the two rendered images
   apart or together until a straight-ahead target at the calibration distance (2 m) lines up in depth
   (the paper's fine-tuning task: "tune the horizontal separation of both virtual images in projection
-  matrices", Sec. 5; the centres of projection stay at the static N).
+  matrices", Sec. 5; the centres of projection stay at the static N), or ``ipd-refinement``: the
+  same task done with the calibrated eyes' separation as the knob, the setting taken as a measurement
+  of the IPD (its sd: the user's stereoacuity over the target's sensitivity to the separation) and
+  combined with the calibration's IPD by their variances (:func:`refine_ipd`). Where the virtual
+  image sits at the target's distance the task says nothing about the IPD and nothing changes.
 
 ========================  ===================  ===========  ==================
 mode                      eye points           display      image adjustment
@@ -21,7 +25,7 @@ mode                      eye points           display      image adjustment
 ``fine-tuned``            static               datasheet    image-separation
 ``gaze-contingent``       gaze-contingent      datasheet    image-separation
 ``optical-axis``          optical-axis         datasheet    none
-``calibrated``            gaze-contingent      measured     none
+``calibrated``            gaze-contingent      measured     ipd-refinement
 ========================  ===================  ===========  ==================
 
 In ``arcal predict`` the renderer's eyes are the user's own and its display the true one, so
@@ -55,6 +59,7 @@ __all__ = [
     "RenderConfig",
     "shifted_display",
     "tune_image_separation",
+    "refine_ipd",
     "render_config",
     "build_render_configs",
     "calibrated_viewer",
@@ -72,7 +77,7 @@ class ModeSpec:
     name: str
     eye_points: str  # one of EYE_POINT_POLICIES
     display: str  # 'datasheet' or 'measured'
-    adjustment: str  # 'none' or 'image-separation'
+    adjustment: str  # 'none', 'image-separation' or 'ipd-refinement'
     summary: str
     tracked: bool  # needs an eye tracker every frame
 
@@ -90,8 +95,9 @@ MODES = {
                  "fine-tuned, with N(theta) of the tracked gaze every frame (the paper's GC)", True),
         ModeSpec("optical-axis", "optical-axis", "datasheet", "none",
                  "N on the line from C to the fixation (optical-axis eye, Konrad et al. 2020)", True),
-        ModeSpec("calibrated", "gaze-contingent", "measured", "none",
-                 "the station's measured display and SPAAM centres, N(theta) through the eye model", True),
+        ModeSpec("calibrated", "gaze-contingent", "measured", "ipd-refinement",
+                 "the station's measured display and SPAAM centres, N(theta) through the eye model; the IPD "
+                 "refined by the user's 2 m alignment where it carries information", True),
     )
 }
 MODE_NAMES = tuple(MODES)
@@ -255,15 +261,66 @@ def tune_image_separation(cfg: RenderConfig, true_viewer: StereoViewer, true_dis
     return replace(cfg, display=shifted_display(cfg.display, s), image_shift_m=s)
 
 
+def _with_separation(viewer: StereoViewer, delta_m: float) -> StereoViewer:
+    """The eyes moved apart by ``delta_m`` (left -delta/2, right +delta/2 along head x)."""
+    return StereoViewer(viewer.centers_m + np.array([[-delta_m / 2, 0.0, 0.0], [delta_m / 2, 0.0, 0.0]]), viewer.models)
+
+
+#: The calibrated mode's separation knob reaches +-5 mm (a larger setting means the calibration failed).
+MAX_REFINEMENT_M = 5e-3
+
+
+def refine_ipd(cfg: RenderConfig, true_viewer: StereoViewer, true_display: Display, *, ipd_sd_m: float,
+               calibration_distance_m: float = DEFAULT_CALIBRATION_DISTANCE_M, residual_arcmin: float = 0.0,
+               tuning_sd_arcmin: float = None) -> RenderConfig:
+    """The calibrated mode's last step: the user aligns the straight-ahead target at the calibration
+    distance with the eyes' separation as the knob (``residual_arcmin`` left, as in
+    :func:`tune_image_separation`); the setting is a measurement of the separation with sd
+    ``tuning_sd_arcmin / |k|`` (k: the target's vergence error per metre of separation), combined
+    with the calibration's (``ipd_sd_m``) by inverse variances: the eyes move by ``w * delta`` with
+    ``w = sd_cal^2 / (sd_cal^2 + sd_tune^2)``. The error is linear in the separation over the
+    millimetres involved; the setting is found by two Newton steps (its second-order error is
+    below 1e-9 arcmin at 1 mm). ``cfg`` unchanged where the task carries no information (the
+    screen at the target: ``|k| ipd_sd < 0.1 tuning_sd``), or without a calibration sd."""
+    sd_t = TUNING_NOISE_ARCMIN if tuning_sd_arcmin is None else float(tuning_sd_arcmin)
+    if not (ipd_sd_m and math.isfinite(ipd_sd_m) and ipd_sd_m > 0) or cfg.display is None:
+        return cfg
+    P = np.array([0.0, 0.0, -calibration_distance_m])
+    exact = replace(cfg, tracker_noise_rad=0.0, tracker_latency_s=0.0)
+
+    def err(delta):
+        return _error_at_calibration_target(replace(exact, viewer=_with_separation(cfg.viewer, delta)), true_viewer,
+                                            true_display, P)
+
+    h = 1e-4
+    k = (err(h) - err(-h)) / (2 * h)  # arcmin per metre of separation
+    if not (math.isfinite(k) and abs(k) * 1e-3 >= 0.01 and abs(k) * ipd_sd_m >= 0.1 * sd_t):
+        return replace(cfg, notes=cfg.notes + (f"IPD not refined: the {calibration_distance_m:g} m alignment carries "
+                                               "no information about it here",))
+    delta = (residual_arcmin - err(0.0)) / k
+    delta += (residual_arcmin - err(delta)) / k
+    if not abs(delta) <= MAX_REFINEMENT_M:
+        return replace(cfg, notes=cfg.notes + (f"IPD not refined: the alignment asked for {delta * 1e3:+.1f} mm, beyond "
+                                               f"the knob's +-{MAX_REFINEMENT_M * 1e3:g} mm",))
+    sd_tune = sd_t / abs(k) if sd_t > 0 else 0.0
+    w = ipd_sd_m ** 2 / (ipd_sd_m ** 2 + sd_tune ** 2)
+    note = (f"IPD refined by the user's {calibration_distance_m:g} m alignment: {w * delta * 1e3:+.3f} mm "
+            f"(setting {delta * 1e3:+.3f} mm, sd {sd_tune * 1e3:.3f} mm, weight {w:.2f})")
+    return replace(cfg, viewer=_with_separation(cfg.viewer, w * delta), notes=cfg.notes + (note,))
+
+
 def render_config(mode: str, *, viewer: StereoViewer, display: Display | None, true_viewer: StereoViewer,
                   true_display: Display | None, tracker: TrackerSettings = NO_TRACKER_NOISE,
                   calibration_distance_m: float = DEFAULT_CALIBRATION_DISTANCE_M, notes: tuple = (),
-                  tuning_residual_arcmin: float = 0.0) -> RenderConfig:
+                  tuning_residual_arcmin: float = 0.0, ipd_sd_m: float | None = None,
+                  tuning_sd_arcmin: float | None = None) -> RenderConfig:
     """The renderer's configuration for ``mode``, from the eyes (``viewer``) and display it assumes.
 
     ``true_viewer``/``true_display`` are used only by the image adjustment (the user aligns a
-    target by looking at it, to within ``tuning_residual_arcmin``). ``display=None``: screens at
-    optical infinity.
+    target by looking at it, to within ``tuning_residual_arcmin``); ``true_viewer=None`` skips the
+    calibrated mode's refinement (a prediction made before the user aligns anything).
+    ``display=None``: screens at optical infinity. ``ipd_sd_m``: the calibration's IPD sd, for
+    ``ipd-refinement``.
     """
     spec = mode_spec(mode)
     cfg = RenderConfig(mode, display, viewer, spec.eye_points, notes=tuple(notes))
@@ -277,6 +334,9 @@ def render_config(mode: str, *, viewer: StereoViewer, display: Display | None, t
                  else f"{math.degrees(math.atan(cfg.image_shift_tan)) * 60:+.3f} arcmin")
         left = f", left at {tuning_residual_arcmin:+.3f} arcmin" if tuning_residual_arcmin else ""
         cfg = replace(cfg, notes=cfg.notes + (f"image separation tuned at {calibration_distance_m:g} m: {shift}{left}",))
+    elif spec.adjustment == "ipd-refinement" and true_viewer is not None:
+        cfg = refine_ipd(cfg, true_viewer, true_display, ipd_sd_m=ipd_sd_m, calibration_distance_m=calibration_distance_m,
+                         residual_arcmin=tuning_residual_arcmin, tuning_sd_arcmin=tuning_sd_arcmin)
     return cfg
 
 
@@ -320,8 +380,13 @@ def build_render_configs(modes, *, nominal: Display, true_viewer: StereoViewer, 
             if calibration is None or calibration.get("display") is None:
                 continue
             notes = ("measured display", "SPAAM centres of rotation")
+            residual = float(rng.normal(0.0, tuning_noise_arcmin)) if tuning_noise_arcmin else 0.0
+            ipd_sd = (calibration.get("raw") or {}).get("ipd_sd_mm")
             cfg = render_config(mode, viewer=calibrated_viewer(calibration), display=calibration["display"], true_viewer=true_viewer,
-                                true_display=true_display, tracker=tracker, notes=notes)
+                                true_display=true_display, tracker=tracker, notes=notes,
+                                calibration_distance_m=calibration_distance_m, tuning_residual_arcmin=residual,
+                                ipd_sd_m=None if ipd_sd is None else float(ipd_sd) * 1e-3,
+                                tuning_sd_arcmin=tuning_noise_arcmin)
         else:
             notes = (f"device IPD setting {ipd_setting_m * 1e3:.2f} mm", "datasheet display")
             residual = 0.0

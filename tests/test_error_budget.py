@@ -282,3 +282,32 @@ def test_seating_prior_matches_the_default_station():
     from arcal.profiles import load_station
 
     assert load_station("default").seating_sd_m == pytest.approx(SEATING_SD_M)
+
+
+def test_ipd_refinement_weighs_the_users_alignment_against_the_calibration():
+    """The calibrated mode's refinement (modes.refine_ipd) on a 0.7 m display: eyes believed 1 mm
+    too wide are moved back by w * 1 mm, w = sd_cal^2 / (sd_cal^2 + sd_tune^2) with sd_tune the
+    stereoacuity over |k| (k = 1/2 m - 1/0.7 m of vergence per metre of separation, by the closed
+    form); on a display at the target's distance nothing moves."""
+    from arcal.display import Display
+    from arcal.modes import TrackerSettings, refine_ipd, render_config
+    from arcal.viewer import StereoViewer
+
+    RAD = 180 / math.pi * 60
+    true_v = StereoViewer.from_ipd(0.064)
+    believed = StereoViewer.from_ipd(0.065)
+    for d, expect in ((0.7, True), (2.0, False)):
+        disp = Display.symmetric(distance_m=d, separation_m=0.063, width_px=1440, height_px=1600,
+                                 diagonal_fov_rad=math.radians(90))
+        cfg = render_config("calibrated", viewer=believed, display=disp, true_viewer=None, true_display=None,
+                            tracker=TrackerSettings(0.0))
+        out = refine_ipd(cfg, true_v, disp, ipd_sd_m=0.6e-3, residual_arcmin=0.0, tuning_sd_arcmin=0.199)
+        sep = out.viewer.centers_m[1, 0] - out.viewer.centers_m[0, 0]
+        sep0 = believed.centers_m[1, 0] - believed.centers_m[0, 0]
+        if not expect:
+            assert sep == sep0 and "not refined" in out.notes[-1]
+            continue
+        k = abs(1 / 2.0 - 1 / d) * RAD  # arcmin per metre of separation, first order
+        sd_tune = 0.199 / k * 1e3  # mm
+        w = 0.6 ** 2 / (0.6 ** 2 + sd_tune ** 2)
+        assert (sep0 - sep) * 1e3 == pytest.approx(w * 1.0, rel=0.02)

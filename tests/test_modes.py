@@ -22,7 +22,7 @@ def test_one_vocabulary():
     assert set(SCORE_MODES) <= set(MODE_NAMES)
     for m in MODES.values():
         assert m.eye_points in ("rotation-center", "static", "gaze-contingent", "optical-axis")
-        assert m.display in ("datasheet", "measured") and m.adjustment in ("none", "image-separation")
+        assert m.display in ("datasheet", "measured") and m.adjustment in ("none", "image-separation", "ipd-refinement")
     assert MODES["fine-tuned"].eye_points == "static" and MODES["fine-tuned"].adjustment == "image-separation"
     assert MODES["gaze-contingent"].adjustment == "image-separation"  # "identical to FT, with N(theta)"
     with pytest.raises(ArcalValueError, match="unknown rendering mode 'rotation-center'"):

@@ -17,6 +17,8 @@ covariance. Draws of that truth, each scored like ``arcal score`` scores the cal
   covariance, independently of the screens;
 - the headset's slip between the SPAAM session and use (``slip_sd_m`` per axis, common to both
   eyes: a re-worn headset; an assumption, not measured by the calibration);
+- the user's 2 m alignment at use, which refines the IPD (:func:`arcal.modes.refine_ipd`), made
+  by the drawn user to within 1 JND;
 - the eye tracker: ``draws`` noise draws per depth (the scored row is their mean, as in
   ``arcal score``).
 
@@ -34,7 +36,7 @@ import numpy as np
 from arcal.conventions import EYES, RAD_TO_ARCMIN
 from arcal.errors import InputError
 from arcal.eye import EyeModel
-from arcal.modes import TrackerSettings, calibrated_viewer, render_config
+from arcal.modes import TUNING_NOISE_ARCMIN, TrackerSettings, calibrated_viewer, refine_ipd, render_config
 from arcal.population import ADULTS
 from arcal.viewer import StereoViewer
 from arcal.vergence import displayed_points_m, rendered_vergence_error_arcmin
@@ -96,6 +98,8 @@ def predict_alignment(calibration: dict, depths_m, *, tracker: TrackerSettings =
             N6[:3, :3], N6[3:, 3:] = covs
     w, V = np.linalg.eigh(Sig14)
     L14 = V * np.sqrt(np.clip(w, 0.0, None))
+    ipd_sd = raw.get("ipd_sd_mm")
+    ipd_sd_m = None if ipd_sd is None else float(ipd_sd) * 1e-3
     est = calibrated_viewer(calibration)
     est_model, C_est = est.models[0], est.centers_m
     cfg = render_config("calibrated", viewer=est, display=display, true_viewer=None, true_display=None,
@@ -123,16 +127,20 @@ def predict_alignment(calibration: dict, depths_m, *, tracker: TrackerSettings =
         slip = rng.normal(0.0, slip_sd_m, 3) if slip_sd_m > 0 else 0.0  # the headset re-worn: both eyes alike
         true_v = StereoViewer(np.array(C) + slip, (m, m))
         true_d = Display(*[display.screen(e).perturbed(dp[7 * i:7 * i + 7]) for i, e in enumerate(EYES)])
+        # the user's 2 m alignment refines the IPD at use (the calibrated mode's last step, modes.refine_ipd),
+        # done by the drawn user with their own eyes, to within their stereoacuity
+        cfg_d = refine_ipd(cfg, true_v, true_d, ipd_sd_m=ipd_sd_m,
+                           residual_arcmin=float(rng.normal(0.0, TUNING_NOISE_ARCMIN)))
         for z in rows:
             P = np.array([0.0, 0.0, -z])
             X = card.features_m() + P
             gaze, N = true_v.gaze(P)
             d_err, mis = [], []
             for _k in range(tracker_draws if tracker.noise_rad > 0 else 1):
-                E = cfg.points_m(gaze, P, rng)
-                verg = rendered_vergence_error_arcmin(E, X, N, believed=cfg.display, shown=true_d)  # (n,)
+                E = cfg_d.points_m(gaze, P, rng)
+                verg = rendered_vergence_error_arcmin(E, X, N, believed=cfg_d.display, shown=true_d)  # (n,)
                 d_err.append(np.mean(np.abs(verg)))
-                S = displayed_points_m(E, X, cfg.display, true_d)  # (n, 2, 3) displayed points
+                S = displayed_points_m(E, X, cfg_d.display, true_d)  # (n, 2, 3) displayed points
                 mis.append([np.mean(_angle(S[:, i] - N[i], X - N[i])) * RAD_TO_ARCMIN for i in range(2)])
             rows[z].append((np.mean(d_err), *np.mean(mis, axis=0)))
     out = []
