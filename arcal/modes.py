@@ -268,6 +268,10 @@ def _with_separation(viewer: StereoViewer, delta_m: float) -> StereoViewer:
 
 #: The calibrated mode's separation knob reaches +-5 mm (a larger setting means the calibration failed).
 MAX_REFINEMENT_M = 5e-3
+#: The IPD's 1-sd effect at the 2 m target below which its alignment is not taken as a measurement of
+#: the IPD: 5 JND (~1 arcmin). On a 0.7 m display an IPD sd of 0.6 mm is 1.9 arcmin there; on a 2 m
+#: display (d within its 1.5 % tolerance) 0.01 arcmin, below every other error source.
+INFORMATIVE_ARCMIN = 5 * FIXATION_THRESHOLD_ARCMIN
 
 
 def refine_ipd(cfg: RenderConfig, true_viewer: StereoViewer, true_display: Display, *, ipd_sd_m: float,
@@ -294,9 +298,12 @@ def refine_ipd(cfg: RenderConfig, true_viewer: StereoViewer, true_display: Displ
 
     h = 1e-4
     k = (err(h) - err(-h)) / (2 * h)  # arcmin per metre of separation
-    if not (math.isfinite(k) and abs(k) * 1e-3 >= 0.01 and abs(k) * ipd_sd_m >= 0.1 * sd_t):
+    # the alignment measures the IPD only where the IPD's uncertainty dominates the target's error:
+    # its effect there must reach INFORMATIVE_ARCMIN (5 JND); elsewhere (a virtual image near the
+    # target's distance) the setting would absorb every other error source and is not taken
+    if not (math.isfinite(k) and abs(k) * ipd_sd_m >= INFORMATIVE_ARCMIN):
         return replace(cfg, notes=cfg.notes + (f"IPD not refined: the {calibration_distance_m:g} m alignment carries "
-                                               "no information about it here",))
+                                               "too little information about it here",))
     delta = (residual_arcmin - err(0.0)) / k
     delta += (residual_arcmin - err(delta)) / k
     if not abs(delta) <= MAX_REFINEMENT_M:

@@ -162,11 +162,13 @@ def test_report_html_has_verdict_quality_and_provenance(demo):
     for e, x in rep["calibration_quality"]["spaam"]["eyes"].items():
         assert x["rms_px"] == pytest.approx(x["file_rms_px"], rel=1e-6)
         assert x["loo_rms_px"] == pytest.approx(x["file_loo_rms_px"], rel=0.02)
-    # the display residuals recomputed through the camera at the reported poses: the fit's RMS (which
-    # may also adjust the poses within their stated sd) to a few per cent
+    # the display residuals recomputed through the camera at the reported poses, against the fit's RMS,
+    # which is at the fitted poses (moved within the rig's stated sd, 0.001 deg ~ 0.02 px per view at
+    # f = 1050 px, on residuals of ~0.09 px): never below it, and above it by at most what the pose
+    # adjustment can explain (measured: +2 to +9 %)
     d = rep["calibration_quality"]["display"]
     for e in ("left", "right"):
-        assert d["residuals"][e]["rms_px"] == pytest.approx(d["eyes"][e]["rms_px"], rel=0.05)
+        assert 0.98 * d["eyes"][e]["rms_px"] <= d["residuals"][e]["rms_px"] <= 1.15 * d["eyes"][e]["rms_px"]
         assert d["residuals"][e]["n"] == d["eyes"][e]["n_points"]
     assert "display fit residual vector field, left eye" in page
     # the camera's residual count and outliers agree with mrcal's own solution in the model file
