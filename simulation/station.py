@@ -45,6 +45,12 @@ __all__ = ["simulate_station", "seat_user", "device_ipd_setting_sd_m", "R_HEAD_C
 #: files about 40 % larger (74 against 52 KiB).
 PNG_COMPRESS_LEVEL = 1
 
+#: Texture resolution of the simulated intrinsics board (pixels per square). At 160 the rendered
+#: board aliases under pyrender's texture filtering and biases the calibrated principal point by
+#: -0.3 to -0.4 px in x (mean over 8 seeds, whatever the true principal point or lens; 80 px gives
+#: +0.18): a simulation artefact, not a lens. At 400 the mean is +0.03 px, the spread 0.20 px.
+BOARD_TEXTURE_PX_PER_SQUARE = 400
+
 #: OpenCV camera looking along the headset's -z: columns x right, y down, z forward.
 R_HEAD_CAM_FORWARD = np.diag([1.0, -1.0, -1.0])
 
@@ -163,7 +169,7 @@ def simulate_station(headset: HeadsetProfile, user: UserProfile, station: Statio
         (tmp / "display").mkdir()
         # 1. intrinsics: board poses in front of the camera (camera frame = world)
         scene = new_scene((0.55, 0.55, 0.55))
-        board_node = scene.add(textured_quad(board.image(160), *board.size_m))
+        board_node = scene.add(textured_quad(board.image(BOARD_TEXTURE_PX_PER_SQUARE), *board.size_m))
         cam_node = scene.add(cam, pose=pose_gl_from_cv(np.eye(3), np.zeros(3)))
         poses = board_poses(station.intrinsics_images, board, K, (W, H), rng)
         retakes = 0
