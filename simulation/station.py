@@ -2,7 +2,10 @@
 the station capture format through its owner (:mod:`calibration.capture`, alignments through
 :mod:`calibration.alignments`), so measurement always runs on images, as on a real rig's.
 
-- intrinsics images: the camera looking at a ChArUco board in many poses;
+- the station camera: the profile's K and lens (``[camera] distortion``, OpenCV's model), rendered
+  as a wider pinhole and warped (:mod:`simulation.lens`);
+- intrinsics images: the camera looking at a ChArUco board in many poses (a photo whose board the
+  detector cannot find is retaken with a new pose, as an operator would);
 - display images: the camera at positions in each eye's eyebox, looking through the true (not the
   datasheet) display while it shows a ChArUco pattern; the station is dark, so the image is the
   display's light alone. Each view's camera is rolled about its axis (within the station's
@@ -10,7 +13,8 @@ the station capture format through its owner (:mod:`calibration.capture`, alignm
   manifest reports is off from the true one by the rig's stated uncertainty, which the manifest
   carries (truth.json keeps the true poses);
 - alignments: a simulated user (true IPD, nc, alpha) aligning screen pixels with physical points
-  while fixating them, with human alignment noise;
+  while fixating them, with human alignment noise; the file records the points as the tracker
+  reports them (``[spaam] tracking_noise``);
 - where the user sits: the eyes' position about the headset's design eye point (the headset frame's
   origin, docs/conventions.md) is the user profile's ``eye_position``, or drawn from the station's
   ``[seating]`` sd when the profile gives none; the headset then slips by a draw of ``slip_sd``
