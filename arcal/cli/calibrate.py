@@ -608,7 +608,17 @@ def cmd_spaam(args) -> int:
     text = format_table(rows, headers)
     text += "\nRMS: per alignment, the length of the 2-D pixel error"
     if "ipd_mm" in out:
-        text += f"\nIPD {out['ipd_mm']:.2f} mm (no-parallax separation at straight-ahead gaze)"
+        sd = f" +- {out['ipd_sd_mm']:.2f}" if out.get("ipd_sd_mm") is not None else ""
+        text += f"\nIPD {out['ipd_mm']:.2f}{sd} mm (no-parallax separation at straight-ahead gaze"
+        text += (f"; SPAAM alone {out['ipd_measured_mm']:.2f} mm)" if "ipd_measured_mm" in out else ")")
+    if "eye_prior" in out:
+        for eye in EYES:
+            e = out["eyes"].get(eye, {})
+            if "rotation_center_measured_m" in e:
+                c = np.round(np.asarray(e["rotation_center_m"]) * 1e3, 2)
+                sd = np.round(np.asarray(e["rotation_center_sd_m"]) * 1e3, 2)
+                text += (f"\n{eye} centre of rotation with the eye prior: ({c[0]:g}, {c[1]:g}, {c[2]:g}) +- "
+                         f"({sd[0]:g}, {sd[1]:g}, {sd[2]:g}) mm (calibration.json rotation_center_m; the table is SPAAM alone)")
     for eye, why in reasons.items():
         if "compared" in why:
             text += f"\n{eye}: {why['compared']}"
