@@ -284,8 +284,10 @@ def refine_ipd(cfg: RenderConfig, true_viewer: StereoViewer, true_display: Displ
     with the calibration's (``ipd_sd_m``) by inverse variances: the eyes move by ``w * delta`` with
     ``w = sd_cal^2 / (sd_cal^2 + sd_tune^2)``. The error is linear in the separation over the
     millimetres involved; the setting is found by two Newton steps (its second-order error is
-    below 1e-9 arcmin at 1 mm). ``cfg`` unchanged where the task carries no information (the
-    screen at the target: ``|k| ipd_sd < 0.1 tuning_sd``), or without a calibration sd."""
+    below 1e-9 arcmin at 1 mm). ``cfg`` unchanged where the task carries too little information
+    (``|k| ipd_sd`` below :data:`INFORMATIVE_ARCMIN`, a fixed 5 JND whatever ``tuning_sd_arcmin``:
+    the setting also absorbs every other error at the target, so the IPD's share must dominate
+    it; the screen at the target's distance is the extreme case), or without a calibration sd."""
     sd_t = TUNING_NOISE_ARCMIN if tuning_sd_arcmin is None else float(tuning_sd_arcmin)
     if not (ipd_sd_m and math.isfinite(ipd_sd_m) and ipd_sd_m > 0) or cfg.display is None:
         return cfg

@@ -163,10 +163,13 @@ def apply_eye_prior(result: dict, *, device: dict | None = None, seating_sd_m=SE
         result["ipd_measured_sd_mm"] = result.get("ipd_sd_mm")
         result["ipd_mm"] = float(result["ipd_mm"] + a @ (C_post - Cm) * 1e3)
         result["ipd_sd_mm"] = float(np.sqrt(max(a @ S_post @ a, 0.0)) * 1e3)
-    have_dev = ipd_m is not None and ipd_sd_m is not None
-    result["eye_prior"] = {"ipd_mm": (ipd_m if have_dev else ADULTS.ipd_mean_m) * 1e3,
-                           "ipd_sd_mm": (ipd_sd_m if have_dev else ADULTS.ipd_sd_m) * 1e3,
-                           "ipd_from": "the device's IPD setting" if have_dev else "the adult population",
+    # what joint_prior used: the device's setting where given, its stated sd else the population's
+    used_ipd = ipd_m if ipd_m is not None else ADULTS.ipd_mean_m
+    used_sd = ipd_sd_m if (ipd_m is not None and ipd_sd_m is not None) else ADULTS.ipd_sd_m
+    result["eye_prior"] = {"ipd_mm": used_ipd * 1e3, "ipd_sd_mm": used_sd * 1e3,
+                           "ipd_from": ("the adult population" if ipd_m is None else
+                                        "the device's IPD setting" + ("" if ipd_sd_m is not None else
+                                                                       " with the population's sd")),
                            "nc_mean_mm": ADULTS.nc_mean_m * 1e3, "seating_sd_mm": [x * 1e3 for x in seating_sd_m],
                            "source": "calibration.posterior"}
     return result
