@@ -213,7 +213,7 @@ def budget(rows: list[dict]) -> list[dict]:
              "magnitude": [c_disp_x, c_disp_z], "disparity_arcmin": eff_depth(c_disp_z)},
             {"headset": hs, "source": "C in total (SPAAM noise 2 px, tracking 0.5 mm, display; posterior)",
              "effect_on": "C x / z (sd, mm)", "magnitude": [c_x, c_z], "disparity_arcmin": eff_depth(c_z)},
-            {"headset": hs, "source": "IPD in total (posterior with the device's setting)", "effect_on": "IPD (sd, mm)",
+            {"headset": hs, "source": "IPD in calibration.json (posterior with the device's setting; before the user's 2 m alignment, which on vr07 leaves ~0.06 mm)", "effect_on": "IPD (sd, mm)",
              "magnitude": ipd, "disparity_arcmin": eff_ipd(ipd)},
             {"headset": hs, "source": "re-wear slip (assumed 0.5 mm per axis)", "effect_on": "C z (sd, mm)",
              "magnitude": 0.5, "disparity_arcmin": eff_depth(0.5)},
