@@ -33,8 +33,9 @@ from arcal.viewer import StereoViewer
 
 __all__ = ["GCUpdater"]
 
-#: Frames per chunk of the batch path: (chunk, 4, 4) float64 temporaries stay in the L2/L3 caches.
-CHUNK_FRAMES = 16384
+#: Frames per chunk of the batch path: the chunk's temporaries and output stay in the L2 cache
+#: (4096: 214 ns per frame of both eyes against 288 at 16384, one thread, 1e6 frames).
+CHUNK_FRAMES = 4096
 
 
 class GCUpdater:
@@ -136,8 +137,16 @@ class GCUpdater:
         if threads > 1 and len(spans) > 1:
             from concurrent.futures import ThreadPoolExecutor
 
-            with ThreadPoolExecutor(threads) as ex:  # numpy releases the GIL in its loops
-                list(ex.map(lambda ab: self._fill(g, Vs, Ps, *ab), spans))
+            # one contiguous run of chunks per thread (numpy releases the GIL in its loops; one task
+            # per chunk would spend the gain on the pool's hand-offs)
+            groups = [spans[t * len(spans) // threads:(t + 1) * len(spans) // threads] for t in range(threads)]
+
+            def run(group):
+                for a, b in group:
+                    self._fill(g, Vs, Ps, a, b)
+
+            with ThreadPoolExecutor(threads) as ex:
+                list(ex.map(run, [grp for grp in groups if grp]))
         else:
             for a, b in spans:
                 self._fill(g, Vs, Ps, a, b)
