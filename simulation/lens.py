@@ -11,11 +11,42 @@ integers), as everywhere in arcal.
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
 
 __all__ = ["StationLens"]
+
+
+#: Spacing (px) of the grid on which the lens is inverted exactly; between its nodes a cubic spline
+#: (the map is smooth: within 3e-4 px of the exact inverse over 20000 random pixels and the corners;
+#: tests/test_lens.py holds the float32 maps to OpenCV's model within 1e-3 px). 0.46 s instead of 1.6 s.
+MAP_GRID_PX = 8
+
+
+@functools.lru_cache(maxsize=4)
+def _pinhole_points(K: tuple, distortion: tuple, W: int, H: int) -> np.ndarray:
+    """(H*W, 2) pinhole pixels that the distorted camera's pixels (row-major) see: mrcal's
+    unprojection of LENSMODEL_OPENCV5 (the exact inverse of OpenCV's model) on a MAP_GRID_PX grid,
+    a cubic spline between the nodes. Cached: a sweep's stations share one lens."""
+    import mrcal
+    from scipy.ndimage import map_coordinates
+
+    K = np.asarray(K, float).reshape(3, 3)
+    g = MAP_GRID_PX
+    pad = 6  # nodes beyond the image on every side: the spline's boundary handling stays outside it
+    gu = np.arange(-pad * g, W - 1 + (pad + 1) * g, g, dtype=np.float64)
+    gv = np.arange(-pad * g, H - 1 + (pad + 1) * g, g, dtype=np.float64)
+    node = np.stack(np.meshgrid(gu, gv), -1).reshape(-1, 2)
+    intr = np.r_[K[0, 0], K[1, 1], K[0, 2], K[1, 2], np.asarray(distortion, float)]
+    ray = mrcal.unproject(node, "LENSMODEL_OPENCV5", intr)
+    pin = (ray[:, :2] / ray[:, 2:3]) * [K[0, 0], K[1, 1]] + [K[0, 2], K[1, 2]]
+    pin = pin.reshape(len(gv), len(gu), 2)
+    v, u = np.meshgrid(np.arange(H, dtype=np.float64), np.arange(W, dtype=np.float64), indexing="ij")
+    coords = np.stack([(v - gv[0]) / g, (u - gu[0]) / g])
+    out = np.stack([map_coordinates(pin[..., c], coords, order=3, mode="nearest") for c in range(2)], -1)
+    return out.reshape(-1, 2)
 
 
 class StationLens:
@@ -31,14 +62,8 @@ class StationLens:
         if self.pinhole:
             self.K_render, self.size_render, self.maps = self.K, self.size_px, None
             return
-        import mrcal
-
-        u, v = np.meshgrid(np.arange(W, dtype=np.float64), np.arange(H, dtype=np.float64))
-        q = np.stack([u.ravel(), v.ravel()], -1)
-        intr = np.r_[self.K[0, 0], self.K[1, 1], self.K[0, 2], self.K[1, 2], self.distortion]
-        ray = mrcal.unproject(q, "LENSMODEL_OPENCV5", intr)  # mrcal's exact inverse of OpenCV's model
-        xy = ray[:, :2] / ray[:, 2:3]
-        p = xy * [self.K[0, 0], self.K[1, 1]] + [self.K[0, 2], self.K[1, 2]]
+        p = _pinhole_points(tuple(self.K.ravel()), tuple(self.distortion), W, H)
+        q = np.stack(np.meshgrid(np.arange(W, dtype=np.float64), np.arange(H, dtype=np.float64)), -1).reshape(-1, 2)
         lo = np.floor(p.min(0)) - 2
         hi = np.ceil(p.max(0)) + 2
         m = np.maximum(0.0, np.maximum(-lo, hi - [W - 1, H - 1]))  # margin per axis, px
