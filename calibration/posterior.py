@@ -64,6 +64,27 @@ def _eye_spread_cov(eye: str) -> np.ndarray:
     return np.cov(-off.T)
 
 
+@functools.lru_cache(maxsize=1)
+def _eye_model_cov() -> np.ndarray:
+    """Covariance (6, 6) of the error SPAAM's centres carry because the fit assumed the population's
+    mean eye: a fixating alignment ray passes C at the lateral part of N - C, so the centre the rays
+    imply is off by the lateral (x, y) part of ``n0_user - n0_mean`` (the term predict alignment
+    draws as "same rays, another eye"). One person's two eyes share nc and alpha, so the term is
+    mirrored in x and equal in y between the eyes; the same fixed-seed draws as the prior's spread."""
+    rng = np.random.default_rng(20201214)
+    n = 20000
+    nc = np.clip(rng.normal(ADULTS.nc_mean_m, ADULTS.nc_sd_m, n), *ADULTS.nc_range_m)
+    an = np.clip(rng.normal(ADULTS.alpha_nasal_mean_rad, ADULTS.alpha_sd_rad, n), *ADULTS.alpha_range_rad)
+    ai = np.clip(rng.normal(ADULTS.alpha_inferior_mean_rad, ADULTS.alpha_sd_rad, n), *ADULTS.alpha_range_rad)
+    cols = []
+    for eye in EYES:
+        R = euler(ai, -eye_sign(eye) * an, np.zeros(n))
+        off = R[..., :, 2] * -nc[:, None]
+        off[:, 2] = 0.0  # lateral only
+        cols.append(off)
+    return np.cov(np.concatenate(cols, axis=1).T)
+
+
 def eye_prior(eye: str, *, seating_sd_m=SEATING_SD_M, ipd_m: float | None = None,
               ipd_sd_m: float | None = None) -> tuple[np.ndarray, np.ndarray]:
     """``(mean (3,), covariance (3, 3))`` of one eye's centre of rotation known without a station
@@ -123,6 +144,10 @@ def apply_eye_prior(result: dict, *, device: dict | None = None, seating_sd_m=SE
     dev = device or {}
     ipd_m, ipd_sd_m = dev.get("ipd_setting_m"), dev.get("ipd_setting_sd_m")
     C0, S0 = joint_prior(seating_sd_m=seating_sd_m, ipd_m=ipd_m, ipd_sd_m=ipd_sd_m)
+    # the IPD (the no-parallax separation) does not see the eye-model term (the centre and the assumed
+    # eye move together there): its posterior is taken without it, the centres' with it
+    Sm_ipd = Sm.copy()
+    Sm = Sm + _eye_model_cov()
     Sm_inv, S0_inv = np.linalg.inv(Sm), np.linalg.inv(S0)
     S_post = np.linalg.inv(S0_inv + Sm_inv)
     S_post = 0.5 * (S_post + S_post.T)
@@ -151,7 +176,8 @@ def apply_eye_prior(result: dict, *, device: dict | None = None, seating_sd_m=SE
         rec = result["eyes"][e]
         sl = slice(3 * i, 3 * i + 3)
         rec.update({"rotation_center_measured_m": Cm[sl], "rotation_center_measured_sd_m": np.sqrt(np.diag(Sm[sl, sl])),
-                    "rotation_center_measured_cov_m2": Sm[sl, sl], "rotation_center_prior_m": C0[sl],
+                    "rotation_center_measured_cov_m2": Sm[sl, sl],
+                    "rotation_center_eye_model_sd_m": np.sqrt(np.diag(_eye_model_cov()[sl, sl])), "rotation_center_prior_m": C0[sl],
                     "rotation_center_prior_sd_m": np.sqrt(np.diag(S0[sl, sl])),
                     "rotation_center_m": C_post[sl], "rotation_center_sd_m": np.sqrt(np.diag(S_post[sl, sl])),
                     "rotation_center_cov_m2": S_post[sl, sl], "prior_weight": I_K.diagonal()[sl]})
@@ -159,10 +185,13 @@ def apply_eye_prior(result: dict, *, device: dict | None = None, seating_sd_m=SE
     if "ipd_mm" in result:
         a = np.zeros(6)
         a[0], a[3] = -1.0, 1.0
+        Si_inv = np.linalg.inv(Sm_ipd)
+        S_ipd = np.linalg.inv(S0_inv + Si_inv)
+        C_ipd = S_ipd @ (S0_inv @ C0 + Si_inv @ Cm)
         result["ipd_measured_mm"] = result["ipd_mm"]
         result["ipd_measured_sd_mm"] = result.get("ipd_sd_mm")
-        result["ipd_mm"] = float(result["ipd_mm"] + a @ (C_post - Cm) * 1e3)
-        result["ipd_sd_mm"] = float(np.sqrt(max(a @ S_post @ a, 0.0)) * 1e3)
+        result["ipd_mm"] = float(result["ipd_mm"] + a @ (C_ipd - Cm) * 1e3)
+        result["ipd_sd_mm"] = float(np.sqrt(max(a @ S_ipd @ a, 0.0)) * 1e3)
     # what joint_prior used: the device's setting where given, its stated sd else the population's
     used_ipd = ipd_m if ipd_m is not None else ADULTS.ipd_mean_m
     used_sd = ipd_sd_m if (ipd_m is not None and ipd_sd_m is not None) else ADULTS.ipd_sd_m

@@ -97,7 +97,7 @@ def test_posterior_closed_form_and_fallback():
     precision-weighted mean written out); a weak measurement falls back to the prior, a strong one
     wins, the device's IPD setting tightens the IPD, and a measurement far from any user is
     flagged."""
-    from calibration.posterior import apply_eye_prior, joint_prior
+    from calibration.posterior import _eye_model_cov, apply_eye_prior, joint_prior
 
     C0, S0 = joint_prior()
 
@@ -111,7 +111,7 @@ def test_posterior_closed_form_and_fallback():
 
     sd = [0.4e-3, 0.4e-3, 2e-3]
     r = apply_eye_prior(result(sd))
-    Sm = np.diag(np.square(sd * 2))
+    Sm = np.diag(np.square(sd * 2)) + _eye_model_cov()  # SPAAM's own sd and the mean eye's lateral error
     Cm = C0 + np.tile([0, 0, 1.5e-3], 2)
     want = np.linalg.solve(np.linalg.inv(S0) + np.linalg.inv(Sm), np.linalg.solve(S0, C0) + np.linalg.solve(Sm, Cm))
     got = np.concatenate([r["eyes"][e]["rotation_center_m"] for e in ("left", "right")])
@@ -122,7 +122,9 @@ def test_posterior_closed_form_and_fallback():
     weak = apply_eye_prior(result([50e-3, 50e-3, 50e-3]))
     strong = apply_eye_prior(result([1e-6, 1e-6, 1e-6]))
     assert np.allclose(weak["eyes"]["left"]["rotation_center_m"], C0[:3], atol=1e-4)
-    assert np.allclose(strong["eyes"]["left"]["rotation_center_m"], C0[:3] + [0, 0, 1.5e-3], atol=1e-8)
+    # a 1 um measurement wins; laterally the mean eye's 0.2 mm term keeps it from winning outright
+    assert np.allclose(strong["eyes"]["left"]["rotation_center_m"][2], C0[2] + 1.5e-3, atol=1e-8)
+    assert np.allclose(strong["eyes"]["left"]["rotation_center_m"], C0[:3] + [0, 0, 1.5e-3], atol=2e-6)
     assert strong["ipd_mm"] == pytest.approx(strong["ipd_measured_mm"], abs=1e-6)
     # the device's IPD setting (1 mm sd) and SPAAM's (0.4 mm per eye, ~0.57 mm on the IPD) combine
     dev = apply_eye_prior(result(sd), device={"ipd_setting_m": 0.0640, "ipd_setting_sd_m": 1e-3})
