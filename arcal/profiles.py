@@ -389,7 +389,7 @@ def load_user(name_or_path: str) -> UserProfile:
     dev = r.sub("device")
     dev.check_keys({"ipd_setting"})
     setting = limits.IPD_M.check(dev.get("ipd_setting", _length, ipd), source=src, field="device.ipd_setting")
-    pos = r.get("eye_position", lambda v: parse_vector_m(str(v), name="value"), np.zeros(3))
+    pos = r.get("eye_position", _vector, np.zeros(3))
     limits.EYE_POSITION_M.check_all(pos, source=src, field="eye_position")
     return UserProfile(str(r.t.get("name", p.stem)), ipd, EyeModel(nc, alpha[0], alpha[1]), setting, str(p),
                        tuple(float(x) for x in pos), "ipd_setting" in dev.t)

@@ -47,7 +47,8 @@ from arcal.errors import InputError
 from arcal.tabular import read_text, require_file
 from targets.charuco import CharucoBoard, DisplayPattern
 
-__all__ = ["DisplayView", "Capture", "load_capture", "capture_profiles", "capture_device", "read_image", "image_size_px", "MAX_IMAGE_PIXELS",
+__all__ = ["DisplayView", "Capture", "load_capture", "capture_profiles", "capture_device", "read_image",
+           "image_size_px", "MAX_IMAGE_PIXELS",
            "safe_relpath", "manifest_template", "write_manifest_json", "MANIFEST_VERSIONS", "TYPE_TAG"]
 
 MAX_IMAGE_PIXELS = 64 * 1024 * 1024
@@ -337,16 +338,22 @@ def load_capture(folder, *, allow_missing_poses: bool = False) -> Capture:
     return Capture(folder, cam, disp, cboard, pattern, intr, views, al, m, version, board, mpath)
 
 
+def _manifest_object(capture: Capture, key: str):
+    """``(the manifest's object under key or None, the manifest's path for messages)``."""
+    v = capture.manifest.get(key)
+    src = str(capture.manifest_path or capture.folder)
+    if v is not None and not isinstance(v, dict):
+        raise InputError("must be an object", source=src, field=key)
+    return v, src
+
+
 def capture_profiles(capture: Capture) -> dict | None:
     """The headset and user profiles a simulated capture came from (manifest ``profiles``: ``headset``,
     ``headset_source``, ``user``, ``user_source``, ``unit_drawn``), checked; None where the manifest
     has none (a real rig's)."""
-    prof = capture.manifest.get("profiles")
+    prof, src = _manifest_object(capture, "profiles")
     if prof is None:
         return None
-    src = str(capture.manifest_path or capture.folder)
-    if not isinstance(prof, dict):
-        raise InputError("must be an object", source=src, field="profiles")
     out = {}
     for k in ("headset", "headset_source", "user", "user_source"):
         v = prof.get(k, "")
@@ -364,12 +371,9 @@ def capture_device(capture: Capture) -> dict | None:
     """What the headset reported at the station (manifest ``device``): ``ipd_setting_m`` (its IPD
     setting for the user) and ``ipd_setting_sd_m`` (its maker's stated accuracy, or None); None
     where the manifest has no ``device``."""
-    dev = capture.manifest.get("device")
+    dev, src = _manifest_object(capture, "device")
     if dev is None:
         return None
-    src = str(capture.manifest_path or capture.folder)
-    if not isinstance(dev, dict):
-        raise InputError("must be an object", source=src, field="device")
     from arcal import limits
 
     out = {}

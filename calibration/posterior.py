@@ -21,11 +21,14 @@ left-right covariance is the display's, through the one station camera):
     S_post = (S0^-1 + S^-1)^-1,   C_post = S_post (S0^-1 C0 + S^-1 C)
 
 Where the measurement is strong (lateral sd 0.4 mm against the prior's 2.2 mm) it wins; where it
-is weak (C's depth, sd 1.5-4 mm against the prior's 2.4 mm) the posterior leans on the prior. The
-IPD follows from the posterior centres (``x_R - x_L``), its variance ``a^T S_post a``. With the
-device's IPD setting (1 mm sd on the shipped profiles) the IPD's posterior is tighter than either:
-on a 0.7 m display a 1 mm IPD error is 3 arcmin at 2 m, and SPAAM's IPD alone has sd 0.7-0.9 mm. A measurement more than 4 sd (combined) from the prior is kept but flagged: the user sits
-where the prior says nobody does, or the measurement failed.
+is weak (C's depth, sd 1.5-2.2 mm in docs/calibration.md's example, against the prior's 2.4 mm)
+the posterior leans on the prior. The measurement's covariance includes the mean eye's lateral
+error (:func:`_eye_model_cov`). The IPD follows from the posterior centres (``x_R - x_L``), its
+variance ``a^T S_post a`` of the posterior taken without that term (the no-parallax separation does
+not see it). With the device's IPD setting (1 mm sd on the shipped profiles) the IPD's posterior is
+tighter than either: on a 0.7 m display a 1 mm IPD error is 3 arcmin at 2 m, and SPAAM's IPD alone
+has sd 0.4-1.0 mm. A measurement more than 4 sd (combined) from the prior is kept but flagged: the
+user sits where the prior says nobody does, or the measurement failed.
 
 Why a posterior over C and not over the display: the display measurement's sd (0.25 % of d) is 4-8x
 below a unit's tolerance (1-2 %), so a prior would move d by a few per cent of its sd; for C's depth
@@ -42,26 +45,31 @@ from arcal.conventions import EYES, euler
 from arcal.eye import EyeModel, eye_sign, rotation_center_for_ipd
 from arcal.population import ADULTS, SEATING_SD_M
 
-__all__ = ["eye_prior", "joint_prior", "apply_eye_prior", "DISAGREEMENT_SD"]
+__all__ = ["joint_prior", "apply_eye_prior", "DISAGREEMENT_SD"]
 
 #: A measurement this many combined sd from the prior is flagged.
 DISAGREEMENT_SD = 4.0
 
 
-@functools.lru_cache(maxsize=8)
-def _eye_spread_cov(eye: str) -> np.ndarray:
-    """Covariance (3, 3) of ``-n0`` (C relative to N(0)) over the adult population's eyes (nc, alpha):
-    a fixed-seed Monte Carlo of 20000 eyes (deterministic)."""
+@functools.lru_cache(maxsize=1)
+def _population_offsets() -> np.ndarray:
+    """(20000, 2, 3) ``n0 = N - C`` at straight-ahead gaze of both eyes of 20000 adults drawn from
+    the population (nc, alpha; one person's two eyes share them): a fixed-seed Monte Carlo, so the
+    covariances below are deterministic. EyeModel.offset_straight_m, vectorised: R(-alpha) (0, 0,
+    -nc) with alpha's Euler triple (-inferior, sign(eye) nasal, 0) (tests/test_error_budget.py checks
+    it against EyeModel)."""
     rng = np.random.default_rng(20201214)
     n = 20000
     nc = np.clip(rng.normal(ADULTS.nc_mean_m, ADULTS.nc_sd_m, n), *ADULTS.nc_range_m)
     an = np.clip(rng.normal(ADULTS.alpha_nasal_mean_rad, ADULTS.alpha_sd_rad, n), *ADULTS.alpha_range_rad)
     ai = np.clip(rng.normal(ADULTS.alpha_inferior_mean_rad, ADULTS.alpha_sd_rad, n), *ADULTS.alpha_range_rad)
-    # EyeModel.offset_straight_m, vectorised: R(-alpha) (0, 0, -nc) with alpha's Euler triple
-    # (-inferior, sign(eye) nasal, 0) (tests/test_error_budget.py checks it against EyeModel)
-    R = euler(ai, -eye_sign(eye) * an, np.zeros(n))
-    off = R[..., :, 2] * -nc[:, None]
-    return np.cov(-off.T)
+    return np.stack([euler(ai, -eye_sign(e) * an, np.zeros(n))[..., :, 2] * -nc[:, None] for e in EYES], axis=1)
+
+
+@functools.lru_cache(maxsize=2)
+def _eye_spread_cov(eye: str) -> np.ndarray:
+    """Covariance (3, 3) of ``-n0`` (C relative to N(0)) of ``eye`` over the adult population."""
+    return np.cov(-_population_offsets()[:, EYES.index(eye)].T)
 
 
 @functools.lru_cache(maxsize=1)
@@ -70,30 +78,10 @@ def _eye_model_cov() -> np.ndarray:
     mean eye: a fixating alignment ray passes C at the lateral part of N - C, so the centre the rays
     imply is off by the lateral (x, y) part of ``n0_user - n0_mean`` (the term predict alignment
     draws as "same rays, another eye"). One person's two eyes share nc and alpha, so the term is
-    mirrored in x and equal in y between the eyes; the same fixed-seed draws as the prior's spread."""
-    rng = np.random.default_rng(20201214)
-    n = 20000
-    nc = np.clip(rng.normal(ADULTS.nc_mean_m, ADULTS.nc_sd_m, n), *ADULTS.nc_range_m)
-    an = np.clip(rng.normal(ADULTS.alpha_nasal_mean_rad, ADULTS.alpha_sd_rad, n), *ADULTS.alpha_range_rad)
-    ai = np.clip(rng.normal(ADULTS.alpha_inferior_mean_rad, ADULTS.alpha_sd_rad, n), *ADULTS.alpha_range_rad)
-    cols = []
-    for eye in EYES:
-        R = euler(ai, -eye_sign(eye) * an, np.zeros(n))
-        off = R[..., :, 2] * -nc[:, None]
-        off[:, 2] = 0.0  # lateral only
-        cols.append(off)
-    return np.cov(np.concatenate(cols, axis=1).T)
-
-
-def eye_prior(eye: str, *, seating_sd_m=SEATING_SD_M, ipd_m: float | None = None,
-              ipd_sd_m: float | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """``(mean (3,), covariance (3, 3))`` of one eye's centre of rotation known without a station
-    (headset frame, m): the design eye point, the IPD (the device's setting ``ipd_m`` with its sd,
-    else the population's), the population's eye, the seating spread. The two eyes' joint prior
-    (:func:`joint_prior`) adds their correlations."""
-    C0, S0 = joint_prior(seating_sd_m=seating_sd_m, ipd_m=ipd_m, ipd_sd_m=ipd_sd_m)
-    i = EYES.index(eye)
-    return C0[3 * i:3 * i + 3], S0[3 * i:3 * i + 3, 3 * i:3 * i + 3]
+    mirrored in x and equal in y between the eyes."""
+    off = _population_offsets().copy()
+    off[..., 2] = 0.0  # lateral only
+    return np.cov(off.reshape(len(off), 6).T)
 
 
 def joint_prior(*, seating_sd_m=SEATING_SD_M, ipd_m: float | None = None, ipd_sd_m: float | None = None):

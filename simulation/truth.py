@@ -43,7 +43,7 @@ def load_capture_truth(folder):
 
 
 def check_calibration_from_capture(calibration: dict, folder, *, source: str) -> None:
-    """Refuse a calibration that was not made from this capture: its recorded alignments input
+    """Refuse a calibration (calibration.json's content) that was not made from this capture: its recorded alignments input
     (path and SHA-256, :func:`arcal.calfile.provenance`) must be the capture's alignments file."""
     from arcal.calfile import sha256_file
     from calibration.capture import load_capture
@@ -52,7 +52,7 @@ def check_calibration_from_capture(calibration: dict, folder, *, source: str) ->
     if cap.alignments is None:
         raise InputError("has no alignments file to match the calibration against", source=str(folder),
                          field="--capture")
-    inputs = (calibration.get("raw") or calibration).get("inputs") or {}
+    inputs = calibration.get("inputs") or {}
     recorded = [v for k, v in inputs.items() if k.startswith("alignments") and isinstance(v, dict)]
     if not recorded:
         raise InputError("records no alignments input, so it cannot be matched to the capture", source=source,

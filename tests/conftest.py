@@ -25,3 +25,16 @@ def station_capture(tmp_path_factory):
     assert main(["station", "simulate", "--headset", "hololens1", "--user", "atypical", "--out", str(cap),
                  "--seed", "1"]) == 0
     return cap
+
+
+@pytest.fixture(scope="session")
+def station_calibrated(tmp_path_factory, station_capture):
+    """The shared capture's camera (``cam.cameramodel``) and display (``display.json``), calibrated once
+    as a user runs it (arcal calibrate camera / display); a folder tests may add their own files to."""
+    from arcal.cli.main import main
+
+    d = tmp_path_factory.mktemp("station-calibrated")
+    assert main(["calibrate", "camera", str(station_capture), "--out", str(d / "cam.cameramodel")]) == 0
+    assert main(["calibrate", "display", str(station_capture), "--camera", str(d / "cam.cameramodel"),
+                 "--out", str(d / "display.json")]) == 0
+    return d

@@ -134,16 +134,13 @@ def test_posterior_closed_form_and_fallback():
 
 
 @pytest.fixture(scope="module")
-def calibrated(tmp_path_factory, station_capture):
-    """The shared capture through calibrate camera / display / spaam, as a user runs it."""
-    d = tmp_path_factory.mktemp("budget")
-    cap = station_capture
-    assert main(["calibrate", "camera", str(cap), "--out", str(d / "cam.cameramodel")]) == 0
-    assert main(["calibrate", "display", str(cap), "--camera", str(d / "cam.cameramodel"),
-                 "--out", str(d / "display.json")]) == 0
-    assert main(["calibrate", "spaam", str(cap), "--display", str(d / "display.json"),
+def calibrated(station_calibrated, station_capture):
+    """The shared capture's camera and display (conftest), then calibrate spaam, as a user runs it;
+    returns the folder holding display.json and calibration.json, and the capture."""
+    d = station_calibrated
+    assert main(["calibrate", "spaam", str(station_capture), "--display", str(d / "display.json"),
                  "--out", str(d / "calibration.json")]) == 0
-    return d, cap
+    return d, station_capture
 
 
 @pytest.mark.slow
@@ -255,27 +252,21 @@ def test_user_profile_eye_position_and_seating(tmp_path):
 
 
 def test_eye_spread_matches_the_eye_model():
-    """The prior's vectorised eye spread equals EyeModel.offset_straight_m's, eye by eye."""
+    """The prior's vectorised population eyes equal EyeModel.offset_straight_m on the same draws,
+    eye by eye; the spread's depth sd is the population's nc sd."""
     from arcal.eye import EyeModel
     from arcal.population import ADULTS
-    from calibration.posterior import _eye_spread_cov
+    from calibration.posterior import _eye_spread_cov, _population_offsets
 
-    rng = np.random.default_rng(20201214)
+    rng = np.random.default_rng(20201214)  # the module's draws, repeated
     n = 20000
     nc = np.clip(rng.normal(ADULTS.nc_mean_m, ADULTS.nc_sd_m, n), *ADULTS.nc_range_m)
     an = np.clip(rng.normal(ADULTS.alpha_nasal_mean_rad, ADULTS.alpha_sd_rad, n), *ADULTS.alpha_range_rad)
     ai = np.clip(rng.normal(ADULTS.alpha_inferior_mean_rad, ADULTS.alpha_sd_rad, n), *ADULTS.alpha_range_rad)
-    for eye in ("left", "right"):
-        off = np.array([EyeModel(a, b, c).offset_straight_m(eye) for a, b, c in zip(nc[:500], an[:500], ai[:500])])
-        want = np.cov(-off.T)
-        _eye_spread_cov.cache_clear()
-        # the same draws: the first 500 rows of the vectorised computation agree to rounding
-        from arcal.conventions import euler
-        from arcal.eye import eye_sign
-
-        R = euler(ai[:500], -eye_sign(eye) * an[:500], np.zeros(500))
-        got = np.cov(-(R[..., :, 2] * -nc[:500, None]).T)
-        assert np.allclose(got, want, rtol=1e-9, atol=1e-18)
+    got = _population_offsets()[:500]
+    for k, eye in enumerate(("left", "right")):
+        want = np.array([EyeModel(a, b, c).offset_straight_m(eye) for a, b, c in zip(nc[:500], an[:500], ai[:500])])
+        np.testing.assert_allclose(got[:, k], want, rtol=0, atol=1e-15)
         assert np.sqrt(_eye_spread_cov(eye)[2, 2]) == pytest.approx(ADULTS.nc_sd_m, rel=0.05)
 
 

@@ -12,14 +12,9 @@ pytestmark = pytest.mark.slow
 
 
 @pytest.fixture(scope="module")
-def station(tmp_path_factory, station_capture):
-    d = tmp_path_factory.mktemp("station")
-    cap = station_capture
-    assert main(["calibrate", "camera", str(cap), "--out", str(d / "cam.cameramodel")]) == 0
-    assert main(["calibrate", "display", str(cap), "--camera", str(d / "cam.cameramodel"),
-                 "--out", str(d / "display.json")]) == 0
-    truth = json.loads((cap / "truth.json").read_text())
-    return d, cap, truth
+def station(station_calibrated, station_capture):
+    truth = json.loads((station_capture / "truth.json").read_text())
+    return station_calibrated, station_capture, truth
 
 
 def test_camera_intrinsics_recovered(station, capsys):

@@ -489,24 +489,15 @@ def _screen_dict(s) -> dict:
             "height_px": s.height_px, "pitch_m": s.pitch_m}
 
 
-def _capture_profiles(paths) -> dict | None:
-    """The profiles a simulated capture came from, where the one session read is a capture folder
-    whose manifest records them (recorded in calibration.json; ``arcal score`` checks them)."""
-    from calibration.capture import capture_profiles, load_capture
+def _simulated_capture(paths):
+    """The capture folder read, where the one session is a capture folder (its manifest may record
+    the profiles it was simulated from and what the headset reported: calibration.json records
+    them, ``arcal score`` checks them, the eye prior uses the device's IPD setting); else None."""
+    from calibration.capture import load_capture
 
     if len(paths) != 1 or not Path(paths[0]).is_dir() or not (Path(paths[0]) / "manifest.json").exists():
         return None
-    return capture_profiles(load_capture(paths[0], allow_missing_poses=True))
-
-
-def _capture_device(paths) -> dict | None:
-    """What the headset reported at the station (its IPD setting), where the one session read is a
-    capture folder whose manifest records it."""
-    from calibration.capture import capture_device, load_capture
-
-    if len(paths) != 1 or not Path(paths[0]).is_dir() or not (Path(paths[0]) / "manifest.json").exists():
-        return None
-    return capture_device(load_capture(paths[0], allow_missing_poses=True))
+    return load_capture(paths[0], allow_missing_poses=True)
 
 
 def cmd_spaam(args) -> int:
@@ -567,7 +558,10 @@ def cmd_spaam(args) -> int:
                                 "flip_height_px": inp.flip_height_px if inp.rows_up else None,
                                 "sessions": list(inp.sessions), "select": args.select if args.model == "auto" else None},
            "display_source": inp.display_source}
-    prof = _capture_profiles(args.alignments)
+    from calibration.capture import capture_device, capture_profiles
+
+    cap = _simulated_capture(args.alignments)
+    prof = capture_profiles(cap) if cap is not None else None
     if prof:
         out["profiles"] = prof
     if reasons:
@@ -588,7 +582,7 @@ def cmd_spaam(args) -> int:
         if args.eye_prior == "on":
             from calibration.posterior import apply_eye_prior
 
-            apply_eye_prior(out, device=_capture_device(args.alignments))
+            apply_eye_prior(out, device=capture_device(cap) if cap is not None else None)
     if args.out:
         names = list(inp.paths.values())
         ins = {"alignments": names[0]} if len(names) == 1 else {f"alignments_{i + 1}": p for i, p in enumerate(names)}
