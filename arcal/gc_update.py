@@ -3,9 +3,10 @@
 The matrices are those of :meth:`arcal.display.VirtualScreen.gl_view` / ``gl_projection`` at
 :func:`arcal.eye.no_parallax_point`; this module only lays them out for a renderer:
 
-- :meth:`GCUpdater.update_batch`: many frames in cache-sized chunks, stored as ``dtype`` (default
-  float32, what OpenGL takes) in ``(n, 2, 4, 4)`` arrays (frame, eye, row, column), or into arrays
-  given as ``out``. For a fixed screen every entry of both matrices is affine in the eye point
+- :meth:`GCUpdater.update_batch`: many frames, stored as ``dtype`` (default float32, what OpenGL
+  takes) in ``(n, 2, 4, 4)`` arrays (frame, eye, row, column), or into arrays given as ``out``; by
+  the compiled kernel of :mod:`arcal.gc_kernel` (one pass, no temporaries), or with
+  ``engine="numpy"`` in cache-sized chunks of numpy. For a fixed screen every entry of both matrices is affine in the eye point
   (the view's translation is ``-M^T N``; Kooima's ``d/hw``, ``d/hh``, ``-fx/hw``, ``fy/hh`` are
   affine in N because d and the foot (fx, fy) are), so a frame is ``A + (N - C) B``: one small
   matrix product per chunk, with A (32,) and B (3, 32) taken from those broadcasting methods at C
@@ -36,6 +37,10 @@ __all__ = ["GCUpdater"]
 #: Frames per chunk of the batch path: the chunk's temporaries and output stay in the L2 cache
 #: (4096: 214 ns per frame of both eyes against 288 at 16384, one thread, 1e6 frames).
 CHUNK_FRAMES = 4096
+
+#: ``engine="auto"`` takes the compiled kernel from this many frames on: below, loading it (import
+#: numba, the cached machine code: ~0.4 s once per process) costs more than numpy's ~0.2 us per frame.
+COMPILED_MIN_FRAMES = 200_000
 
 
 class GCUpdater:
@@ -79,6 +84,10 @@ class GCUpdater:
             e["Bv"], e["Bp"] = B[:, e["idx_v"]], B[:, 16 + e["idx_p"]]
             e["Av"], e["Ap"] = F[0, :16].reshape(4, 4), F[0, 16:].reshape(4, 4)
             e["n0_arr"] = np.asarray(e["n0"])
+            e["B"] = np.zeros((3, 32))  # the kernel's B: exactly zero where an entry does not move
+            e["B"][:, e["idx_v"]], e["B"][:, 16 + e["idx_p"]] = e["Bv"], e["Bp"]
+        self._kernel_consts = (np.array([e["n0_arr"] for e in self._eyes]), np.array([e["A"] for e in self._eyes]),
+                               np.array([e["B"] for e in self._eyes]))
 
     # -- one frame, plain floats ------------------------------------------------------------------
     def _eye(self, k, th, tv):
@@ -112,13 +121,19 @@ class GCUpdater:
         return vl, pl, vr, pr
 
     # -- many frames, numpy -------------------------------------------------------------------------
-    def update_batch(self, gaze_rad, *, dtype=np.float32, out=None, threads: int = 2):
+    def update_batch(self, gaze_rad, *, dtype=np.float32, out=None, threads: int = 2, engine: str = "auto"):
         """``gaze_rad`` (n, 2, 2) ``[theta_h, theta_v]`` per eye -> views, projections (n, 2, 4, 4).
 
-        Computed in float64 by :meth:`~arcal.display.VirtualScreen.gl_view` and ``gl_projection``
-        chunk by chunk, stored as ``dtype``; ``out=(views, projections)`` writes into given arrays
-        (shape (n, 2, 4, 4)) instead, so a renderer can reuse its buffers. Working memory beyond the
-        outputs is a few chunks' temporaries, whatever n."""
+        Computed in float64 and stored as ``dtype``; ``out=(views, projections)`` writes into given
+        arrays (shape (n, 2, 4, 4)) instead, so a renderer can reuse its buffers. ``engine``:
+        ``"compiled"`` (:mod:`arcal.gc_kernel`, one contiguous span of frames per thread),
+        ``"numpy"`` (chunks of :data:`CHUNK_FRAMES`), or ``"auto"``: compiled from
+        :data:`COMPILED_MIN_FRAMES` frames on. The same numbers (float32: bit for bit; float64:
+        within 1e-15, the order of a dot product's rounding). Working memory beyond the outputs:
+        none (compiled), a few chunks' temporaries (numpy), whatever n. Non-contiguous ``out``
+        arrays take the screen methods' own path."""
+        if engine not in ("auto", "compiled", "numpy"):
+            raise ArcalValueError(f"unknown engine {engine!r} (auto, compiled or numpy)")
         g = np.asarray(gaze_rad, float)
         if g.ndim != 3 or g.shape[1:] != (2, 2):
             raise ArcalValueError(f"gaze_rad must have shape (n, 2, 2), got {g.shape}")
@@ -132,6 +147,25 @@ class GCUpdater:
             Vs, Ps = out
             if Vs.shape != (n, 2, 4, 4) or Ps.shape != (n, 2, 4, 4):
                 raise ArcalValueError(f"out arrays must have shape ({n}, 2, 4, 4)")
+        contiguous = Vs.flags.c_contiguous and Ps.flags.c_contiguous and Vs.dtype == Ps.dtype
+        if engine == "auto":
+            engine = "compiled" if n >= COMPILED_MIN_FRAMES else "numpy"
+        if engine == "compiled" and contiguous and n:
+            from arcal.gc_kernel import affine_gc_frames
+
+            g = np.ascontiguousarray(g)
+            n0, A, B = self._kernel_consts
+            Vf, Pf = Vs.reshape(n, 2, 16), Ps.reshape(n, 2, 16)
+            nt = max(1, min(int(threads), n // 1024 or 1))
+            bounds = [t * n // nt for t in range(nt + 1)]
+            if nt == 1:
+                affine_gc_frames(g, n0, A, B, Vf, Pf, 0, n)
+            else:
+                from concurrent.futures import ThreadPoolExecutor
+
+                with ThreadPoolExecutor(nt) as ex:  # the kernel releases the GIL
+                    list(ex.map(lambda t: affine_gc_frames(g, n0, A, B, Vf, Pf, bounds[t], bounds[t + 1]), range(nt)))
+            return Vs, Ps
         bounds = list(range(0, n, CHUNK_FRAMES)) + [n]
         spans = list(zip(bounds[:-1], bounds[1:]))
         if threads > 1 and len(spans) > 1:

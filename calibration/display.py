@@ -34,7 +34,6 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy.optimize import least_squares
-from scipy.spatial.transform import Rotation
 
 from arcal.conventions import EYES
 from arcal.display import Display, VirtualScreen
@@ -171,8 +170,13 @@ def fit_screen(eye: str, views, model, display_px_by_id: np.ndarray, size_px, *,
     obs = [(np.asarray(v[0], int), np.asarray(v[1], float), v[2], np.asarray(v[3], float)) for v in views]
     nv = len(obs)
 
+    import cv2
+
+    def rodrigues(w):  # OpenCV's Rodrigues formula: 1-2 us against scipy's Rotation 25 us (issue #14)
+        return cv2.Rodrigues(np.asarray(w, np.float64))[0]
+
     def unpack(p):
-        R = Rotation.from_rotvec(p[3:6]).as_matrix() @ R0
+        R = rodrigues(p[3:6]) @ R0
         return p[:3], R, pitch0 * math.exp(p[6])
 
     def pixel_resid(p, poses=None, intr=intr):
@@ -180,7 +184,7 @@ def fit_screen(eye: str, views, model, display_px_by_id: np.ndarray, size_px, *,
         out = []
         for k, (ids, q, Rc, pos) in enumerate(obs):
             if poses is not None:  # the view's pose about the reported one: a rotation, a translation
-                Rc = Rotation.from_rotvec(poses[6 * k:6 * k + 3]).as_matrix() @ Rc
+                Rc = rodrigues(poses[6 * k:6 * k + 3]) @ Rc
                 pos = pos + poses[6 * k + 3:6 * k + 6]
             d = (display_px_by_id[ids] - q0) * pitch
             X = c + d[:, :1] * R[:, 0] + d[:, 1:2] * R[:, 1]

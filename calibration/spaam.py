@@ -221,6 +221,7 @@ class SpaamFit:
     n_given: int | None = None  # alignments before duplicates were merged
     eye_position_sd_linear_m: np.ndarray | None = None  # the Gauss-Newton sd alone
     eye_position_sd_jackknife_m: np.ndarray | None = None  # the spread of the leave-one-out fits
+    loo_method: str | None = None  # "refits" or "one-step" (LOO_REFIT_MAX_N)
     residuals_px: np.ndarray = field(default=None, repr=False)
     # what the gaze-contingent models predict with (None for the full and eye models)
     eye_model: EyeModel | None = field(default=None, repr=False)
@@ -246,6 +247,8 @@ class SpaamFit:
             d["eye_position_sd_linear_m"] = self.eye_position_sd_linear_m
         if self.eye_position_sd_jackknife_m is not None:
             d["eye_position_sd_jackknife_m"] = self.eye_position_sd_jackknife_m
+        if self.loo_method is not None:
+            d["loo_method"] = self.loo_method
         if self.K is not None:
             d["K"] = self.K
             d["R"] = self.R
@@ -404,13 +407,17 @@ def _full_params(K, R, C):
 
 
 def _full_unpack(p):
+    import cv2
+
     K = np.array([[p[0], p[2], p[3]], [0.0, p[1], p[4]], [0.0, 0.0, 1.0]])
-    return K, Rotation.from_rotvec(p[5:8]).as_matrix(), p[8:11]
+    return K, cv2.Rodrigues(np.asarray(p[5:8], np.float64))[0], p[8:11]
 
 
 def _centre_sd(K, R, C, al: Alignments):
     """1-sd of the centre of projection from the numerical Jacobian of the reprojection residuals in
-    (fx, fy, skew, cx, cy, rotation vector, C), scaled by the residual variance."""
+    (fx, fy, skew, cx, cy, rotation vector, C), scaled by the residual variance. Returns
+    ``(sd or None, J (2n, 11), r (2n))``: the Jacobian and residuals also serve the closed-form
+    leave-one-out (:func:`_loo_one_step`)."""
     p0 = _full_params(K, R, C)
 
     def resid(p):
@@ -421,7 +428,7 @@ def _centre_sd(K, R, C, al: Alignments):
     steps = np.r_[np.abs(p0[:5]) * 1e-7 + 1e-6, np.full(3, 1e-7), np.full(3, 1e-8)]
     J = np.column_stack([(resid(p0 + e) - resid(p0 - e)) / (2 * e.max()) for e in np.diag(steps)])
     cov = _scaled_inverse(J, r0)
-    return None if cov is None else np.sqrt(np.clip(np.diag(cov)[8:11], 0, None))
+    return (None if cov is None else np.sqrt(np.clip(np.diag(cov)[8:11], 0, None))), J, r0
 
 
 def _scaled_inverse(J, r, n_obs: int | None = None):
@@ -442,8 +449,9 @@ def _covariance(sol, n_obs: int):
     return _scaled_inverse(sol.jac, sol.fun, n_obs)
 
 
-def fit_full(al: Alignments, *, refine: bool = True, loo: bool = True) -> SpaamFit:
+def fit_full(al: Alignments, *, refine: bool = True, loo: bool = True, uncertainty: bool = True) -> SpaamFit:
     """The full 3x4 model: normalised DLT, then Levenberg-Marquardt over K, R, centre.
+    ``uncertainty=False`` (the leave-one-out refits) skips the centre's Gauss-Newton sd.
 
     Refuses (DegenerateError) a normalised-DLT condition number above :data:`FULL_MAX_CONDITION`
     (nearly coplanar points: K and the pose trade off, the centre can slide a metre at no cost in
@@ -472,13 +480,14 @@ def fit_full(al: Alignments, *, refine: bool = True, loo: bool = True) -> SpaamF
     P = _compose(K, R, C)
     _require_in_front(P, al.X_m)
     # uncertainty of the centre: Gauss-Newton covariance in the physical parameters (K, R, C)
-    sd = _centre_sd(K, R, C, al)
+    sd, J, r = _centre_sd(K, R, C, al) if uncertainty or loo else (None, None, None)
     res = (_project(P, al.X_m) - al.q_px)
     fit = SpaamFit("full", P, C, reprojection_rms_px(P, al.q_px, al.X_m), cond, len(al), eye_position_sd_m=sd,
                    K=K, R=R, warnings=tuple(warns), n_params=11, residuals_px=res, n_given=n_given,
                    eye_position_sd_linear_m=sd)
     if loo:
-        fit = _with_loo(fit, al, lambda a: fit_full(a, loo=False), MIN_ALIGNMENTS["full"], warns)
+        fit = _with_loo(fit, al, lambda a: fit_full(a, loo=False, uncertainty=False), MIN_ALIGNMENTS["full"], warns,
+                        one_step=lambda: _loo_one_step(J, r, slice(8, 11)))
     return fit
 
 
@@ -487,14 +496,64 @@ def _planarity(X) -> float:
     return float(s[2] / s[0]) if s[0] > 0 else 0.0
 
 
-def _loo(al: Alignments, fitter, min_n: int, warns: list):
+#: Leave-one-out validation refits the model without each unique alignment while there are fewer
+#: than LOO_REFIT_PER_PARAMETER alignments per parameter and at most LOO_REFIT_MAX_N of them (exact;
+#: O(n^2) in all: 0.5 s for the four models at 100). Beyond, each left-out fit is one Gauss-Newton
+#: step from the full solution in closed form (:func:`_loo_one_step`; O(n): 10,000 alignments in a
+#: fraction of a second), exact for linear least squares and first order in the alignment's
+#: influence otherwise, an influence that shrinks as p/n. Measured against the refits: on the 11
+#: real Itoh sessions (20-29 alignments, every model) the leave-one-out RMS within 0.9 % and the
+#: jackknife sd within 5.3 %; on simulated fixating SPAAM at 50-100 alignments within 0.01 % and
+#: 0.2 %; but 32 % apart for the full model's 11 parameters on 8 alignments, where the refits are
+#: kept (tests/test_spaam_loo.py).
+LOO_REFIT_MAX_N = 100
+LOO_REFIT_PER_PARAMETER = 10
+
+
+def _loo_one_step(J, r, centre_cols, predict=None):
+    """Closed-form leave-one-out at a least-squares solution: J (2n, p) and r (2n) are the Jacobian
+    and residuals (prediction - observation) there, two rows per alignment. Without alignment i the
+    normal equations move the parameters by ``A^-1 J_i^T (I - H_ii)^-1 r_i`` (Sherman-Morrison-
+    Woodbury; A = J^T J, H_ii = J_i A^-1 J_i^T, the 2 x 2 leverage), and its prediction error is
+    ``(I - H_ii)^-1 r_i``, or ``predict(shifts)`` (n, 2) where the model can re-predict exactly from
+    the n shifted parameter vectors. Returns ``(errors (n, 2), centres' shifts (n, 3))``; raises
+    LinAlgError for a singular J^T J or an alignment with leverage 1 (nothing else constrains it)."""
+    J = np.asarray(J, float)
+    r = np.asarray(r, float)
+    n, p = len(r) // 2, J.shape[1]
+    Jb = J.reshape(n, 2, p)
+    A_inv = np.linalg.inv(J.T @ J)
+    H = np.einsum("nip,pq,njq->nij", Jb, A_inv, Jb)
+    M = np.eye(2) - H
+    det = M[:, 0, 0] * M[:, 1, 1] - M[:, 0, 1] * M[:, 1, 0]
+    if not np.all(det > 1e-12):
+        raise np.linalg.LinAlgError("an alignment has leverage 1 (no other alignment constrains its direction)")
+    rb = r.reshape(n, 2)
+    e = np.stack([M[:, 1, 1] * rb[:, 0] - M[:, 0, 1] * rb[:, 1],
+                  M[:, 0, 0] * rb[:, 1] - M[:, 1, 0] * rb[:, 0]], -1) / det[:, None]  # (I - H)^-1 r_i
+    shifts = np.einsum("pq,niq,ni->np", A_inv, Jb, e)
+    if predict is not None:
+        e = predict(shifts)
+    return e, shifts[:, centre_cols]
+
+
+def _loo(al: Alignments, fitter, min_n: int, warns: list, one_step=None, n_params: int = 0):
     """Leave-one-out by unique alignment (``al`` is merged already): refit without alignment i,
-    predict it. Returns ``(RMS of the 2-D prediction errors, (n, 3) centres of the n refits)``, or
-    ``(None, None)`` when there are too few alignments or a refit fails (with a warning)."""
+    predict it; with :data:`LOO_REFIT_PER_PARAMETER` alignments per parameter or more than
+    :data:`LOO_REFIT_MAX_N`, ``one_step()`` gives the closed form instead (errors, centre shifts: :func:`_loo_one_step`). Returns ``(RMS of the 2-D prediction
+    errors, (n, 3) centres of the n left-out fits (or their shifts), method)``, or ``(None, None,
+    None)`` when there are too few alignments or a refit fails (with a warning)."""
     n = len(al)
     if n - 1 < min_n:
         warns.append(f"too few unique alignments ({n}) for a leave-one-out estimate")
-        return None, None
+        return None, None, None
+    if one_step is not None and (n > LOO_REFIT_MAX_N or n >= LOO_REFIT_PER_PARAMETER * n_params):
+        try:
+            e, cs = one_step()
+        except (DegenerateError, np.linalg.LinAlgError) as exc:
+            warns.append(f"no leave-one-out estimate: the closed form failed ({exc})")
+            return None, None, None
+        return float(np.sqrt(np.mean(np.sum(e * e, axis=1)))), cs, "one-step"
     errs, centres = [], []
     for i in range(n):
         keep = np.r_[0:i, i + 1:n]
@@ -503,18 +562,18 @@ def _loo(al: Alignments, fitter, min_n: int, warns: list):
             errs.append(_predict(f, al.subset([i]))[0] - al.q_px[i])
         except (DegenerateError, np.linalg.LinAlgError) as exc:
             warns.append(f"no leave-one-out estimate: without alignment {i + 1} the model cannot be fitted ({exc})")
-            return None, None
+            return None, None, None
         centres.append(f.eye_position_m)
     e = np.array(errs)
-    return float(np.sqrt(np.mean(np.sum(e * e, axis=1)))), np.array(centres)
+    return float(np.sqrt(np.mean(np.sum(e * e, axis=1)))), np.array(centres), "refits"
 
 
-def _with_loo(fit: SpaamFit, al: Alignments, fitter, min_n: int, warns: list) -> SpaamFit:
+def _with_loo(fit: SpaamFit, al: Alignments, fitter, min_n: int, warns: list, one_step=None) -> SpaamFit:
     """``fit`` with its leave-one-out RMS and an honest sd of the centre: the larger, per axis, of
     the Gauss-Newton sd and the jackknife sd of the leave-one-out centres,
     ``sqrt((n - 1) / n * sum (C_i - mean C)^2)``. Near a degeneracy the linearisation at the
     solution is overconfident; the refits are not."""
-    rms, cs = _loo(al, fitter, min_n, warns)
+    rms, cs, method = _loo(al, fitter, min_n, warns, one_step, fit.n_params)
     sd_lin = fit.eye_position_sd_linear_m
     sd_jk = None
     if cs is not None:
@@ -526,7 +585,8 @@ def _with_loo(fit: SpaamFit, al: Alignments, fitter, min_n: int, warns: list) ->
         sd = sd_jk
     else:
         sd = np.maximum(sd_lin, sd_jk)
-    return replace(fit, loo_rms_px=rms, eye_position_sd_m=sd, eye_position_sd_jackknife_m=sd_jk, warnings=tuple(warns))
+    return replace(fit, loo_rms_px=rms, eye_position_sd_m=sd, eye_position_sd_jackknife_m=sd_jk, warnings=tuple(warns),
+                   loo_method=method)
 
 
 # -- models given the display ---------------------------------------------------------------------
@@ -611,7 +671,11 @@ def fit_eye(al: Alignments, screen: VirtualScreen, *, loo: bool = True) -> Spaam
     fit = SpaamFit("eye", P, E, rms, cond, len(al), eye_position_sd_m=sd, warnings=tuple(warns), n_params=3,
                    residuals_px=res, screen=screen, n_given=n_given, eye_position_sd_linear_m=sd)
     if loo:
-        fit = _with_loo(fit, al, lambda a: fit_eye(a, screen, loo=False), 3, warns)
+        def predict(shifts):  # exact: the left-out eye points' rays through the screen
+            return screen.point_to_pixel(screen.intersect(E + shifts, al.X_m)) - al.q_px
+
+        fit = _with_loo(fit, al, lambda a: fit_eye(a, screen, loo=False), 3, warns,
+                        one_step=lambda: _loo_one_step(A, A @ E - b, slice(0, 3), predict))
     return fit
 
 
@@ -662,7 +726,8 @@ def fit_gc_eye(al: Alignments, screen: VirtualScreen, eye: str, model: EyeModel 
                    len(al), eye_position_sd_m=sd, warnings=tuple(warns), n_params=3, residuals_px=res, eye_model=model,
                    eye=eye, screen=screen, n_given=n_given, eye_position_sd_linear_m=sd)
     if loo:
-        fit = _with_loo(fit, al, lambda a: fit_gc_eye(a, screen, eye, model, loo=False, start_m=C), 3, warns)
+        fit = _with_loo(fit, al, lambda a: fit_gc_eye(a, screen, eye, model, loo=False, start_m=C), 3, warns,
+                        one_step=lambda: _loo_one_step(sol.jac, sol.fun, slice(0, 3)))
     return fit
 
 
@@ -722,7 +787,7 @@ def fit_gc_eye_nc(al: Alignments, screen: VirtualScreen, eye: str, model: EyeMod
                    eye_model=model, eye=eye, screen=screen, n_given=n_given, eye_position_sd_linear_m=sd)
     if loo:
         fit = _with_loo(fit, al, lambda a: fit_gc_eye_nc(a, screen, eye, model, loo=False, refuse=False, start_m=C),
-                        4, warns)
+                        4, warns, one_step=lambda: _loo_one_step(sol.jac, sol.fun, slice(0, 3)))
     return fit
 
 

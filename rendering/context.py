@@ -85,6 +85,7 @@ class Renderer:
         self._pyrender = pyrender
         self._release_context()
         self._want_depth = True
+        self._want_red = False
         self._fb_cache: dict = {}
         self._install_fast_paths()
 
@@ -120,6 +121,10 @@ class Renderer:
             GL.glBindFramebuffer(GL.GL_DRAW_FRAMEBUFFER, inner._main_fb)
             GL.glBlitFramebuffer(0, 0, w, h, 0, 0, w, h, GL.GL_COLOR_BUFFER_BIT, GL.GL_LINEAR)
             GL.glBindFramebuffer(GL.GL_READ_FRAMEBUFFER, inner._main_fb)
+            if self._want_red:
+                GL.glPixelStorei(GL.GL_PACK_ALIGNMENT, 1)
+                buf = GL.glReadPixels(0, 0, w, h, GL.GL_RED, GL.GL_UNSIGNED_BYTE)
+                return np.flip(np.frombuffer(buf, dtype=np.uint8).reshape((h, w)), axis=0), None
             buf = GL.glReadPixels(0, 0, w, h, GL.GL_RGB, GL.GL_UNSIGNED_BYTE)
             return np.flip(np.frombuffer(buf, dtype=np.uint8).reshape((h, w, 3)), axis=0), None
 
@@ -171,6 +176,18 @@ class Renderer:
             color, _ = self._draw(scene, camera_node, size_px, self._pyrender.RenderFlags.FLAT)
         finally:
             self._want_depth = True
+        return color
+
+    def render_red(self, scene, camera_node, size_px: tuple[int, int]) -> np.ndarray:
+        """As :meth:`render`, the red channel alone (H, W) uint8, read back alone: for grey scenes
+        (the station's), where it is the image, a third of the readback."""
+        self._want_depth, self._want_red = False, True
+        try:
+            color, _ = self._draw(scene, camera_node, size_px, self._pyrender.RenderFlags.FLAT)
+        finally:
+            self._want_depth, self._want_red = True, False
+        if color.ndim == 3:  # pyrender's own path (another layout): its RGB image
+            color = np.ascontiguousarray(color[..., 0])
         return color
 
     def render_with_depth(self, scene, camera_node, size_px: tuple[int, int]):

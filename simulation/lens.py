@@ -49,6 +49,27 @@ def _pinhole_points(K: tuple, distortion: tuple, W: int, H: int) -> np.ndarray:
     return out.reshape(-1, 2)
 
 
+@functools.lru_cache(maxsize=4)
+def _render_maps(K: tuple, distortion: tuple, W: int, H: int):
+    """The wider pinhole render's K and size, the remap's float32 maps and the lens's largest
+    displacement (px). Cached like :func:`_pinhole_points` (the maps are read-only)."""
+    p = _pinhole_points(K, distortion, W, H)
+    q = np.stack(np.meshgrid(np.arange(W, dtype=np.float64), np.arange(H, dtype=np.float64)), -1).reshape(-1, 2)
+    lo = np.floor(p.min(0)) - 2
+    hi = np.ceil(p.max(0)) + 2
+    m = np.maximum(0.0, np.maximum(-lo, hi - [W - 1, H - 1]))  # margin per axis, px
+    mx, my = int(math.ceil(m[0])), int(math.ceil(m[1]))
+    K_render = np.asarray(K, float).reshape(3, 3).copy()
+    K_render[0, 2] += mx
+    K_render[1, 2] += my
+    maps = ((p[:, 0] + mx).reshape(H, W).astype(np.float32), (p[:, 1] + my).reshape(H, W).astype(np.float32))
+    for a in maps:
+        a.flags.writeable = False
+    K_render.flags.writeable = False
+    # the largest displacement the lens makes, for the docs and the profile's sanity
+    return K_render, (W + 2 * mx, H + 2 * my), maps, float(np.abs(p - q).max())
+
+
 class StationLens:
     """A distorted station camera rendered through a wider pinhole: ``K_render``/``size_render``
     for the pinhole render, :meth:`distort` to turn that render into the camera's image."""
@@ -62,19 +83,8 @@ class StationLens:
         if self.pinhole:
             self.K_render, self.size_render, self.maps = self.K, self.size_px, None
             return
-        p = _pinhole_points(tuple(self.K.ravel()), tuple(self.distortion), W, H)
-        q = np.stack(np.meshgrid(np.arange(W, dtype=np.float64), np.arange(H, dtype=np.float64)), -1).reshape(-1, 2)
-        lo = np.floor(p.min(0)) - 2
-        hi = np.ceil(p.max(0)) + 2
-        m = np.maximum(0.0, np.maximum(-lo, hi - [W - 1, H - 1]))  # margin per axis, px
-        mx, my = int(math.ceil(m[0])), int(math.ceil(m[1]))
-        self.K_render = self.K.copy()
-        self.K_render[0, 2] += mx
-        self.K_render[1, 2] += my
-        self.size_render = (W + 2 * mx, H + 2 * my)
-        self.maps = ((p[:, 0] + mx).reshape(H, W).astype(np.float32), (p[:, 1] + my).reshape(H, W).astype(np.float32))
-        # the largest displacement the lens makes, for the docs and the profile's sanity
-        self.max_displacement_px = float(np.abs(p - q).max())
+        self.K_render, self.size_render, self.maps, self.max_displacement_px = _render_maps(
+            tuple(self.K.ravel()), tuple(self.distortion), W, H)
 
     def distort(self, img_render: np.ndarray) -> np.ndarray:
         """The camera's image from the pinhole render (``size_render``)."""

@@ -49,6 +49,12 @@ __all__ = ["simulate_station", "seat_user", "device_ipd_setting_sd_m", "R_HEAD_C
 #: files about 40 % larger (74 against 52 KiB).
 PNG_COMPRESS_LEVEL = 1
 
+
+#: The station camera is monochrome, as machine-vision calibration cameras usually are: its scenes
+#: are grey (board, display pattern), so the render's red channel is the image (read back alone,
+#: :meth:`rendering.context.Renderer.render_red`), and 8-bit grey PNGs are a third of RGB ones to
+#: warp, write and read (issue #14).
+
 #: Texture resolution of the simulated intrinsics board (pixels per square). At 160 the rendered
 #: board aliases under pyrender's texture filtering and biases the calibrated principal point by
 #: -0.3 to -0.4 px in x (mean over 8 seeds, whatever the true principal point or lens; 80 px gives
@@ -172,16 +178,17 @@ def simulate_station(headset: HeadsetProfile, user: UserProfile, station: Statio
         (tmp / "intrinsics").mkdir()
         (tmp / "display").mkdir()
         # 1. intrinsics: board poses in front of the camera (camera frame = world)
-        scene = new_scene((0.55, 0.55, 0.55))
-        board_node = scene.add(textured_quad(board.image(BOARD_TEXTURE_PX_PER_SQUARE), *board.size_m))
-        cam_node = scene.add(cam, pose=pose_gl_from_cv(np.eye(3), np.zeros(3)))
         poses = board_poses(station.intrinsics_images, board, K, (W, H), rng)
+        if poses:  # (a sweep's tasks take none: its camera is calibrated once)
+            scene = new_scene((0.55, 0.55, 0.55))
+            board_node = scene.add(textured_quad(board.image(BOARD_TEXTURE_PX_PER_SQUARE), *board.size_m))
+            cam_node = scene.add(cam, pose=pose_gl_from_cv(np.eye(3), np.zeros(3)))
         retakes = 0
         for i, T in enumerate(poses):
             _progress(f"station: intrinsics image {i + 1}/{len(poses)}", quiet)
             for attempt in range(MAX_RETAKES + 1):
                 scene.set_pose(board_node, T)
-                img = lens.distort(renderer.render(scene, cam_node, size_px=(Wr, Hr)))
+                img = lens.distort(renderer.render_red(scene, cam_node, size_px=(Wr, Hr)))
                 # an operator retakes a photo whose board the detector cannot find (a board turned
                 # too far for its markers): the same place, a pose drawn again
                 if _board_found(img, board) or attempt == MAX_RETAKES:
@@ -210,7 +217,7 @@ def simulate_station(headset: HeadsetProfile, user: UserProfile, station: Statio
                 roll = rng.uniform(-station.camera_roll_rad, station.camera_roll_rad)
                 R_true = R_HEAD_CAM_FORWARD @ Rotation.from_rotvec([0.0, 0.0, roll]).as_matrix()
                 node = dscene.add(cam, pose=pose_gl_from_cv(R_true, pos))
-                img = lens.distort(renderer.render(dscene, node, size_px=(Wr, Hr)))
+                img = lens.distort(renderer.render_red(dscene, node, size_px=(Wr, Hr)))
                 dscene.remove_node(node)
                 name = f"display/{eye}_{j:02d}.png"
                 Image.fromarray(img).save(tmp / name, compress_level=PNG_COMPRESS_LEVEL)

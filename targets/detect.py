@@ -58,7 +58,7 @@ def detect_dots(image, *, expected_px=None, min_radius_px: float = 2.0, source: 
             perim = cv2.arcLength(c, True)
             if perim <= 0 or 4 * np.pi * area / perim ** 2 < 0.7:
                 continue
-            centres.append(_refine(chan.astype(np.float64), c))
+            centres.append(_refine(chan, c))
     centres = np.array([c for c in centres if c is not None]).reshape(-1, 2)
     if expected_px is None:
         return centres
@@ -86,7 +86,7 @@ def _refine(chan: np.ndarray, contour):
     pad = max(3, int(0.6 * max(w, h) / 2) + 2)
     x0, y0 = max(x - pad, 0), max(y - pad, 0)
     x1, y1 = min(x + w + pad, chan.shape[1]), min(y + h + pad, chan.shape[0])
-    win = chan[y0:y1, x0:x1]
+    win = chan[y0:y1, x0:x1].astype(np.float64)  # the window only (a whole-image copy per dot cost 0.3 s per task)
     border = np.concatenate([win[0], win[-1], win[:, 0], win[:, -1]])
     level = float(np.median(border))
     wgt = np.clip(level - win, 0.0, None)

@@ -43,13 +43,17 @@ def _reference(v, disp, g, znear=0.05, zfar=100.0):
     return V, P
 
 
+ENGINES = ("numpy", "compiled")
+
+
+@pytest.mark.parametrize("engine", ENGINES)
 @pytest.mark.parametrize("seed", range(5))
-def test_scalar_and_batch_equal_the_screen_methods(seed):
+def test_scalar_and_batch_equal_the_screen_methods(seed, engine):
     v, disp = _setup(seed)
     g = np.random.default_rng(seed).uniform(-0.7, 0.7, (200, 2, 2))
     up = GCUpdater(v, disp, znear_m=0.02, zfar_m=50.0)
     Vr, Pr = _reference(v, disp, g, 0.02, 50.0)
-    V64, P64 = up.update_batch(g, dtype=np.float64)
+    V64, P64 = up.update_batch(g, dtype=np.float64, engine=engine)
     np.testing.assert_allclose(V64, Vr, atol=1e-15, rtol=0)
     np.testing.assert_allclose(P64, Pr, atol=1e-13, rtol=0)
     for k in range(0, len(g), 17):
@@ -58,19 +62,20 @@ def test_scalar_and_batch_equal_the_screen_methods(seed):
             np.testing.assert_allclose(GCUpdater.as_matrix(vm), Vr[k, i], atol=1e-14, rtol=0)
             np.testing.assert_allclose(GCUpdater.as_matrix(pm), Pr[k, i], atol=1e-12, rtol=0)
     # float32: the float64 matrices rounded once (half an ulp of each entry)
-    V32, P32 = up.update_batch(g)
+    V32, P32 = up.update_batch(g, engine=engine)
     assert V32.dtype == np.float32 and P32.dtype == np.float32
     np.testing.assert_array_equal(V32, Vr.astype(np.float32))
     assert np.all(np.abs(P32 - Pr) <= np.abs(Pr) * 2.0 ** -24 + 1e-12)
 
 
-def test_batch_spans_chunks_and_threads_and_fills_given_arrays():
+@pytest.mark.parametrize("engine", ENGINES)
+def test_batch_spans_chunks_and_threads_and_fills_given_arrays(engine):
     v, disp = _setup(11)
     n = 2 * CHUNK_FRAMES + 123
     g = RNG.uniform(-0.5, 0.5, (n, 2, 2))
     up = GCUpdater(v, disp)
-    one = up.update_batch(g, dtype=np.float64, threads=1)
-    two = up.update_batch(g, dtype=np.float64, threads=2)
+    one = up.update_batch(g, dtype=np.float64, threads=1, engine=engine)
+    two = up.update_batch(g, dtype=np.float64, threads=2, engine=engine)
     np.testing.assert_array_equal(one[0], two[0])
     np.testing.assert_array_equal(one[1], two[1])
     idx = [0, CHUNK_FRAMES - 1, CHUNK_FRAMES, n - 1]
@@ -78,12 +83,13 @@ def test_batch_spans_chunks_and_threads_and_fills_given_arrays():
     np.testing.assert_allclose(one[0][idx], Vr, atol=1e-15)
     np.testing.assert_allclose(one[1][idx], Pr, atol=1e-13)
     out = (np.zeros((n, 2, 4, 4), np.float32), np.zeros((n, 2, 4, 4), np.float32))
-    res = up.update_batch(g, out=out)
+    res = up.update_batch(g, out=out, engine=engine)
     assert res[0] is out[0] and res[1] is out[1]
     np.testing.assert_array_equal(out[0], one[0].astype(np.float32))
 
 
-def test_affine_kernel_equals_the_screen_methods_on_tilted_screens():
+@pytest.mark.parametrize("engine", ENGINES)
+def test_affine_kernel_equals_the_screen_methods_on_tilted_screens(engine):
     """The batch path's affine kernel (A + (N - C) B) against the screen methods through the
     reference path, on screens turned up to 10 deg and gaze up to 60 deg, and the reference path
     taken for output arrays that are not contiguous."""
@@ -97,15 +103,35 @@ def test_affine_kernel_equals_the_screen_methods_on_tilted_screens():
     v, _ = _setup(7)
     up = GCUpdater(v, Display(*scr))
     g = rng.uniform(-1.05, 1.05, (5000, 2, 2))
-    V, P = up.update_batch(g, dtype=np.float64, threads=1)
+    V, P = up.update_batch(g, dtype=np.float64, threads=1, engine=engine)
     Vr, Pr = np.empty_like(V), np.empty_like(P)
     up._fill_reference(g, Vr, Pr, 0, len(g))
     np.testing.assert_allclose(V, Vr, atol=1e-14, rtol=0)
     np.testing.assert_allclose(P, Pr, atol=1e-12, rtol=0)
     big = (np.zeros((5000, 2, 4, 8)), np.zeros((5000, 2, 4, 8)))
-    Vn, Pn = up.update_batch(g, dtype=np.float64, out=(big[0][..., :4], big[1][..., :4]))
+    Vn, Pn = up.update_batch(g, dtype=np.float64, out=(big[0][..., :4], big[1][..., :4]), engine=engine)
     np.testing.assert_array_equal(Vn, Vr)
     np.testing.assert_array_equal(Pn, Pr)
+
+
+def test_compiled_and_numpy_engines_agree_bit_for_bit_in_float32():
+    """The default engine above COMPILED_MIN_FRAMES is the compiled kernel: the same float32 output
+    as the numpy chunks, in two threads' spans."""
+    from arcal.gc_update import COMPILED_MIN_FRAMES
+
+    v, disp = _setup(4)
+    up = GCUpdater(v, disp)
+    g = RNG.uniform(-0.8, 0.8, (COMPILED_MIN_FRAMES + 77, 2, 2))
+    a = up.update_batch(g, threads=2)  # auto: compiled
+    b = up.update_batch(g, threads=2, engine="numpy")
+    np.testing.assert_array_equal(a[0], b[0])
+    np.testing.assert_array_equal(a[1], b[1])
+    c = up.update_batch(g, dtype=np.float64, threads=2, engine="compiled")
+    d = up.update_batch(g, dtype=np.float64, threads=1, engine="numpy")
+    np.testing.assert_allclose(c[0], d[0], atol=1e-15, rtol=0)
+    np.testing.assert_allclose(c[1], d[1], atol=2e-15, rtol=0)
+    with pytest.raises(ArcalValueError, match="engine"):
+        up.update_batch(g[:3], engine="gpu")
 
 
 def test_bad_gaze_is_refused():

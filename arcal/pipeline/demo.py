@@ -52,7 +52,9 @@ def _configs(headset, user, calibration, modes, tracker, ipd_setting_m, seed, tu
 
 
 def _score_into(folder: Path, *, headset, user, calibration, modes, depths_m, tracker, ipd_setting_m, seed,
-                rendered, timings, extra=None, quiet=False, tuning_noise_arcmin=TUNING_NOISE_ARCMIN):
+                rendered, timings, extra=None, quiet=False, tuning_noise_arcmin=TUNING_NOISE_ARCMIN, quality=None):
+    """Score every mode at every depth and write the report into ``folder``. ``quality``: a future
+    of the report's calibration-quality section, made meanwhile (``arcal demo``)."""
     t0 = time.perf_counter()
     configs = _configs(headset, user, calibration, modes, tracker, ipd_setting_m, seed, tuning_noise_arcmin)
     timings["render_configs"] = time.perf_counter() - t0
@@ -79,8 +81,81 @@ def _score_into(folder: Path, *, headset, user, calibration, modes, depths_m, tr
     choice = choose_mode(viewer, [[0.0, 0.0, -z] for z in depths_m], screen_distance_m=float(d))
     extra = {**(extra or {}), "choice": choice.as_dict()}
     timings["mode_choice"] = time.perf_counter() - t0
+    if quality is not None:
+        t0 = time.perf_counter()
+        quality, timings["calibration_quality"] = quality.result()
+        timings["calibration_quality_wait"] = time.perf_counter() - t0
     return write_report(folder, ev, setup=setup, timings_s=timings, mode_notes={m: list(c.notes) for m, c in configs.items()},
-                        extra=extra)
+                        extra=extra, quality=quality)
+
+
+def _timed_quality(folder: Path):
+    """The report's calibration-quality section of ``folder`` and the seconds it took."""
+    from arcal.pipeline.report import calibration_quality
+
+    t0 = time.perf_counter()
+    q = calibration_quality(folder, {})
+    return q, time.perf_counter() - t0
+
+
+def _warm_quality_process():
+    import matplotlib.pyplot  # noqa: F401 - the imports are most of a fresh process's first second
+    import mrcal  # noqa: F401
+
+    import arcal.pipeline.report  # noqa: F401
+
+
+def _quality_pool():
+    """One spawned worker process for the report's calibration-quality section, started now so that
+    its imports overlap the station's simulation; None where no process can be started."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    try:
+        pool = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"),
+                                   initializer=_warm_quality_process)
+        pool.submit(int)  # the process starts on the first submission
+        return pool
+    except (OSError, RuntimeError):
+        return None
+
+
+class _Done:
+    """A finished future (the section made in this process)."""
+
+    def __init__(self, value):
+        self.value = value
+
+    def result(self):
+        return self.value
+
+
+def _submit_quality(pool, folder: Path):
+    """A future of :func:`_timed_quality` on ``pool``; made here when the pool is missing or broken."""
+    from concurrent.futures.process import BrokenProcessPool
+
+    if pool is not None:
+        try:
+            fut = pool.submit(_timed_quality, folder)
+            return _Fallback(fut, folder)
+        except (BrokenProcessPool, RuntimeError, OSError):
+            pass
+    return _Done(_timed_quality(folder))
+
+
+class _Fallback:
+    """The worker's result, or the section made here if the worker died."""
+
+    def __init__(self, fut, folder):
+        self.fut, self.folder = fut, folder
+
+    def result(self):
+        from concurrent.futures.process import BrokenProcessPool
+
+        try:
+            return self.fut.result()
+        except (BrokenProcessPool, OSError):
+            return _timed_quality(self.folder)
 
 
 def calibrate_station_camera(cap, *, quiet: bool = False):
@@ -163,6 +238,7 @@ def run_demo(out, *, headset: HeadsetProfile, user: UserProfile, station: str = 
     st = load_station(station)
     timings = {}
     with atomic_output_dir(out, force=force) as tmp:
+        pool = _quality_pool()
         t0 = time.perf_counter()
         truth = simulate_station(headset, user, st, tmp / "capture", seed=seed, quiet=quiet)
         timings["station_simulate"] = time.perf_counter() - t0
@@ -189,10 +265,18 @@ def run_demo(out, *, headset: HeadsetProfile, user: UserProfile, station: str = 
             "rotation_centers_m": [eyes[e]["rotation_center_m"] for e in EYES],
             "rotation_centers_true_m": truth["user"]["rotation_centers_m"],
         }
-        report = _score_into(tmp, headset=headset, user=user, calibration=calibration, modes=DEFAULT_MODES,
-                             depths_m=DEFAULT_DEPTHS_M, tracker=tracker, ipd_setting_m=user.ipd_setting_m, seed=seed,
-                             rendered=True, timings=timings, extra={"station": station_summary}, quiet=quiet,
-                             tuning_noise_arcmin=tuning_noise_arcmin)
+        # The report's calibration-quality section (its plots: 1.5-2.5 s of matplotlib) reads only
+        # the calibration outputs written above: a second process, started while the station was
+        # simulated, makes it while this one scores. Same report; without a second process, here.
+        quality = _submit_quality(pool, tmp)
+        try:
+            report = _score_into(tmp, headset=headset, user=user, calibration=calibration, modes=DEFAULT_MODES,
+                                 depths_m=DEFAULT_DEPTHS_M, tracker=tracker, ipd_setting_m=user.ipd_setting_m,
+                                 seed=seed, rendered=True, timings=timings, extra={"station": station_summary},
+                                 quiet=quiet, tuning_noise_arcmin=tuning_noise_arcmin, quality=quality)
+        finally:
+            if pool is not None:
+                pool.shutdown(wait=True, cancel_futures=True)
     return report
 
 

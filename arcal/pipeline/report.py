@@ -431,10 +431,11 @@ def _strip_private(d):
 
 def write_report(folder: Path, ev: Evaluation, *, setup: dict, timings_s: dict, mode_notes: dict,
                  extra: dict | None = None, tolerance_arcmin: float = DEFAULT_TOLERANCE_ARCMIN,
-                 tolerance_jnd: float = DEFAULT_TOLERANCE_JND, command_line=None) -> dict:
+                 tolerance_jnd: float = DEFAULT_TOLERANCE_JND, command_line=None, quality: dict | None = None) -> dict:
     """Write report.json and report.html into ``folder`` (a folder being built atomically): the one
     writer of report.json (:func:`write_report_json`). ``timings_s`` gains ``report``: the time this
-    took."""
+    took. ``quality``: :func:`calibration_quality` of this folder made already (``arcal demo`` makes
+    it while the scoring runs); by default made here."""
     import time
 
     t0 = time.perf_counter()
@@ -444,7 +445,8 @@ def write_report(folder: Path, ev: Evaluation, *, setup: dict, timings_s: dict, 
         rec = {k: v for k, v in r.items() if k not in ("eye_points_m",)}
         rec["eye_points_m"] = np.asarray(r["eye_points_m"]).tolist()
         results.append(rec)
-    quality = calibration_quality(folder, extra or {})
+    if quality is None:
+        quality = calibration_quality(folder, extra or {})
     depths = sorted({r["depth_m"] for r in ev.records})
     unc = _calibration_uncertainty(quality.get("_cal"), depths)
     v = verdict(results, tolerance_arcmin=tolerance_arcmin, tolerance_jnd=tolerance_jnd, uncertainty=unc)
