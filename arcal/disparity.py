@@ -252,8 +252,12 @@ def vergence_error_fast_arcmin(viewer: StereoViewer, fixation_m, mode: str, *, s
         err = np.zeros(Pc.shape[:-1])
         for i, eye in enumerate(EYES):
             N = no_parallax_for_fixation(true_v.centers_m[i], Pc, true_v.models[i], eye)
-            E = E_const[i] if E_const is not None else no_parallax_for_fixation(
-                render_v.centers_m[i], Pc, render_v.models[i], eye)
+            if E_const is not None:
+                E = E_const[i]
+            elif render_v is true_v:  # gaze-contingent for the true eyes: rendered from N itself
+                E = N
+            else:
+                E = no_parallax_for_fixation(render_v.centers_m[i], Pc, render_v.models[i], eye)
             b = Pc - N
             if math.isinf(d):
                 a = Pc - E

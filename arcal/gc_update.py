@@ -138,7 +138,8 @@ class GCUpdater:
         if g.ndim != 3 or g.shape[1:] != (2, 2):
             raise ArcalValueError(f"gaze_rad must have shape (n, 2, 2), got {g.shape}")
         n = g.shape[0]
-        if not np.all(np.isfinite(g)) or np.abs(g).max(initial=0.0) >= math.pi:
+        lo, hi = (float(g.min()), float(g.max())) if g.size else (0.0, 0.0)  # no temporaries: NaN propagates
+        if not (math.isfinite(lo) and math.isfinite(hi)) or max(-lo, hi) >= math.pi:
             raise ArcalValueError("gaze angles must be finite and lie within (-pi, pi)")
         if out is None:
             Vs = np.empty((n, 2, 4, 4), dtype)

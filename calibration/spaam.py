@@ -508,6 +508,7 @@ def _planarity(X) -> float:
 #: kept (tests/test_spaam_loo.py).
 LOO_REFIT_MAX_N = 100
 LOO_REFIT_PER_PARAMETER = 10
+_LOO_WORDS = {"refits": "refitted without each alignment", "one-step": "closed-form left-out fits"}
 
 
 def _loo_one_step(J, r, centre_cols, predict=None):
@@ -892,9 +893,9 @@ def fit_auto(al: Alignments, *, screen: VirtualScreen | None = None, eye: str = 
                 w for w in f.warnings if "leave-one-out" in w) + ")"
         elif k == best:
             reasons[k] = (f"chosen: leave-one-out RMS {f.loo_rms_px:.3f} px with {f.n_params} parameters (more "
-                          "parameters must lower it by more than 2 %)")
+                          f"parameters must lower it by more than 2 %; {_LOO_WORDS[f.loo_method]})")
         else:
-            reasons[k] = f"leave-one-out RMS {f.loo_rms_px:.3f} px ({f.n_params} parameters)"
+            reasons[k] = f"leave-one-out RMS {f.loo_rms_px:.3f} px ({f.n_params} parameters; {_LOO_WORDS[f.loo_method]})"
     listing = ", ".join(f"{k} {scored[k].loo_rms_px:.3f} px" for k in order)
     left_out = [k for k in MODELS if k not in scored]
     n_unique = next(iter(scored.values())).n

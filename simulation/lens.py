@@ -19,34 +19,32 @@ import numpy as np
 __all__ = ["StationLens"]
 
 
-#: Spacing (px) of the grid on which the lens is inverted exactly; between its nodes a cubic spline
-#: (the map is smooth: within 3e-4 px of the exact inverse over 20000 random pixels and the corners;
-#: tests/test_lens.py holds the float32 maps to OpenCV's model within 1e-3 px). 0.46 s instead of 1.6 s.
+#: Spacing (px) of the grid on which the lens is inverted exactly; between its nodes an
+#: interpolating bicubic spline (scipy's RectBivariateSpline: the map is smooth, within 3e-8 px of
+#: the exact inverse over 20000 random pixels; tests/test_lens.py holds the float32 maps to OpenCV's
+#: model within 1e-3 px). 0.1 s instead of 1.6 s for the exact inverse at every pixel.
 MAP_GRID_PX = 8
 
 
 @functools.lru_cache(maxsize=4)
 def _pinhole_points(K: tuple, distortion: tuple, W: int, H: int) -> np.ndarray:
-    """(H*W, 2) pinhole pixels that the distorted camera's pixels (row-major) see: mrcal's
-    unprojection of LENSMODEL_OPENCV5 (the exact inverse of OpenCV's model) on a MAP_GRID_PX grid,
-    a cubic spline between the nodes. Cached: a sweep's stations share one lens."""
+    """(H, W, 2) pinhole pixels that the distorted camera's pixels see: mrcal's unprojection of
+    LENSMODEL_OPENCV5 (the exact inverse of OpenCV's model) on a MAP_GRID_PX grid, a bicubic
+    spline between the nodes. Cached: a sweep's stations share one lens."""
     import mrcal
-    from scipy.ndimage import map_coordinates
+    from scipy.interpolate import RectBivariateSpline
 
     K = np.asarray(K, float).reshape(3, 3)
     g = MAP_GRID_PX
-    pad = 6  # nodes beyond the image on every side: the spline's boundary handling stays outside it
+    pad = 6  # nodes beyond the image on every side: the spline's end conditions stay outside it
     gu = np.arange(-pad * g, W - 1 + (pad + 1) * g, g, dtype=np.float64)
     gv = np.arange(-pad * g, H - 1 + (pad + 1) * g, g, dtype=np.float64)
     node = np.stack(np.meshgrid(gu, gv), -1).reshape(-1, 2)
     intr = np.r_[K[0, 0], K[1, 1], K[0, 2], K[1, 2], np.asarray(distortion, float)]
     ray = mrcal.unproject(node, "LENSMODEL_OPENCV5", intr)
-    pin = (ray[:, :2] / ray[:, 2:3]) * [K[0, 0], K[1, 1]] + [K[0, 2], K[1, 2]]
-    pin = pin.reshape(len(gv), len(gu), 2)
-    v, u = np.meshgrid(np.arange(H, dtype=np.float64), np.arange(W, dtype=np.float64), indexing="ij")
-    coords = np.stack([(v - gv[0]) / g, (u - gu[0]) / g])
-    out = np.stack([map_coordinates(pin[..., c], coords, order=3, mode="nearest") for c in range(2)], -1)
-    return out.reshape(-1, 2)
+    pin = ((ray[:, :2] / ray[:, 2:3]) * [K[0, 0], K[1, 1]] + [K[0, 2], K[1, 2]]).reshape(len(gv), len(gu), 2)
+    v, u = np.arange(H, dtype=np.float64), np.arange(W, dtype=np.float64)
+    return np.stack([RectBivariateSpline(gv, gu, pin[..., c], kx=3, ky=3, s=0)(v, u) for c in range(2)], -1)
 
 
 @functools.lru_cache(maxsize=4)
@@ -54,20 +52,20 @@ def _render_maps(K: tuple, distortion: tuple, W: int, H: int):
     """The wider pinhole render's K and size, the remap's float32 maps and the lens's largest
     displacement (px). Cached like :func:`_pinhole_points` (the maps are read-only)."""
     p = _pinhole_points(K, distortion, W, H)
-    q = np.stack(np.meshgrid(np.arange(W, dtype=np.float64), np.arange(H, dtype=np.float64)), -1).reshape(-1, 2)
-    lo = np.floor(p.min(0)) - 2
-    hi = np.ceil(p.max(0)) + 2
+    lo = np.floor(p.reshape(-1, 2).min(0)) - 2
+    hi = np.ceil(p.reshape(-1, 2).max(0)) + 2
     m = np.maximum(0.0, np.maximum(-lo, hi - [W - 1, H - 1]))  # margin per axis, px
     mx, my = int(math.ceil(m[0])), int(math.ceil(m[1]))
     K_render = np.asarray(K, float).reshape(3, 3).copy()
     K_render[0, 2] += mx
     K_render[1, 2] += my
-    maps = ((p[:, 0] + mx).reshape(H, W).astype(np.float32), (p[:, 1] + my).reshape(H, W).astype(np.float32))
+    maps = ((p[..., 0] + mx).astype(np.float32), (p[..., 1] + my).astype(np.float32))
     for a in maps:
         a.flags.writeable = False
     K_render.flags.writeable = False
     # the largest displacement the lens makes, for the docs and the profile's sanity
-    return K_render, (W + 2 * mx, H + 2 * my), maps, float(np.abs(p - q).max())
+    shift = max(float(np.abs(p[..., 0] - np.arange(W)).max()), float(np.abs(p[..., 1] - np.arange(H)[:, None]).max()))
+    return K_render, (W + 2 * mx, H + 2 * my), maps, shift
 
 
 class StationLens:

@@ -52,6 +52,8 @@ def cmd_bench(args) -> int:
                 verdict = f"missed: {r['speed_ratio']:.0f}x faster, not {r['target_ratio']:.0f}x"
             elif t:
                 verdict = f"missed by {r['seconds'] / t:.2f}x"
+        if "speed_up" in r:
+            verdict = f"{'met' if r['meets_target'] else 'missed'}: {r['speed_up']:.2f}x (target {r['target_speed_up']}x)"
         if "speed_ratio" in r and r.get("meets_target"):
             verdict = f"met ({r['speed_ratio']:.0f}x)"
         err = r["error"]

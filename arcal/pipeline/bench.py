@@ -32,7 +32,16 @@ TARGETS = {
     # rendered scoring per (mode, depth): issue #14's budget of 3 CPU s per (unit, user) with rendered
     # scoring, less the 1 CPU s of the analytic path, over the demo's 4 modes x 4 depths
     ("scoring", "rendered"): 2.0 / 16,
+    # issue #14: SPAAM with its validation at n = 10,000; 1e7 GC frames; CPU s per sweep task
+    ("spaam", "auto-10000"): 1.0,
+    ("gc-update", "batch-1e7"): 1.0,
+    ("sweep-task", "analytic"): 1.0,
+    ("sweep-task", "rendered"): 3.0,
 }
+#: issue #14: 2 Dask workers at least this much faster than one on this 2-core machine
+SWEEP_SPEEDUP_TARGET = 1.7
+#: issue #14: working memory of 1e7 GC frames beyond the output arrays
+GC_1E7_MEMORY_TARGET_MB = 500.0
 
 
 def _times(fn, n: int, *, warm: int = 2) -> list:
@@ -98,14 +107,62 @@ def _gc_update(records, quick):
     records.append(_rec("gc-update", "scalar", None, float(err_s), "matrix entry (float64)", n, samples=ts))
     nb = 1_000_000 if not quick else 400_000
     GB = rng.uniform(-0.6, 0.6, (nb, 2, 2))
-    ts = _times(lambda: g.update_batch(GB), 3 if quick else 7, warm=1)  # the timed path: float32 output
-    V32, P32 = g.update_batch(G)
-    err32 = max(float(np.abs(V32.astype(float) - V).max()), float(np.abs(P32.astype(float) - P).max()))
-    # float32's own error against the screen methods (the reference above), relative to each entry
-    scale = max(float(np.abs(V).max()), float(np.abs(P).max()))
-    records.append(_rec("gc-update", "batch", None, err32, "matrix entry (float32 output vs float64 screen methods)",
-                        nb, samples=ts, per=nb, eye_frames_per_s=2 * nb / float(np.median(ts)),
-                        float64_error=float(err_b), largest_entry=scale, error_frames=len(G)))
+    # the timed path: float32 output, the default engine (compiled at this size); its error measured
+    # on the same path: the float32 output of frames from GB against the screen methods in float64
+    out = (np.ones((nb, 2, 4, 4), np.float32), np.ones((nb, 2, 4, 4), np.float32))  # touched: no page faults timed
+    idx = np.linspace(0, nb - 1, 256).astype(int)
+    ref_v, ref_p = [], []
+    for i in idx:
+        rv, rp = [], []
+        for k, e in enumerate(EYES):
+            N = no_parallax_point(v.centers_m[k], GB[i, k, 0], GB[i, k, 1], v.models[k], e)
+            rv.append(d.screen(e).gl_view(N))
+            rp.append(d.screen(e).gl_projection(N))
+        ref_v.append(rv)
+        ref_p.append(rp)
+    ref_v, ref_p = np.array(ref_v), np.array(ref_p)
+    scale = max(float(np.abs(ref_v).max()), float(np.abs(ref_p).max()))
+    for engine in ("auto", "numpy"):
+        ts = _times(lambda: g.update_batch(GB, out=out, engine=engine), 3 if quick else 7, warm=1)
+        V32, P32 = out
+        err32 = max(float(np.abs(V32[idx].astype(float) - ref_v).max()), float(np.abs(P32[idx].astype(float) - ref_p).max()))
+        records.append(_rec("gc-update", "batch" if engine == "auto" else "batch-numpy", None, err32,
+                            "matrix entry (float32 output vs float64 screen methods)", nb, samples=ts, per=nb,
+                            eye_frames_per_s=2 * nb / float(np.median(ts)), float64_error=float(err_b),
+                            largest_entry=scale, error_frames=len(idx), threads=2,
+                            engine="compiled (arcal.gc_kernel)" if engine == "auto" else "numpy chunks",
+                            target_seconds=TARGETS[("gc-update", "batch")]))
+    out = V32 = P32 = None  # the 1e7 run below needs the memory
+    _gc_1e7(records, quick, g)
+
+
+def _working_memory_mb(fn) -> float:
+    """Peak of Python/numpy allocations (tracemalloc) during ``fn()``, MB."""
+    import tracemalloc
+
+    tracemalloc.start()
+    try:
+        fn()
+        return tracemalloc.get_traced_memory()[1] / 2 ** 20
+    finally:
+        tracemalloc.stop()
+
+
+def _gc_1e7(records, quick, g):
+    """1e7 frames of both eyes into given float32 arrays (2.56 GB, touched before: their page faults,
+    4-6 s on this VM for fresh memory, are the allocator's, not the update's). --quick times 1e6 and
+    states the per-frame rate's projection instead."""
+    n = 1_000_000 if quick else 10_000_000
+    G = np.random.default_rng(1).uniform(-0.6, 0.6, (n, 2, 2))
+    out = (np.ones((n, 2, 4, 4), np.float32), np.ones((n, 2, 4, 4), np.float32))
+    ts = _times(lambda: g.update_batch(G, out=out), 2 if quick else 3, warm=1)
+    mem = _working_memory_mb(lambda: g.update_batch(G, out=out))
+    scale = 1e7 / n
+    r = _rec("gc-update", "batch-1e7", None, float("nan"), "-", len(ts), samples=np.asarray(ts) * scale,
+             frames_timed=n, projected_from_frames=n if quick else None, output_gb=2 * out[0].nbytes / 1e9,
+             working_memory_mb=mem, working_memory_target_mb=GC_1E7_MEMORY_TARGET_MB, threads=2)
+    r["meets_target"] = bool(r["meets_target"] and mem <= GC_1E7_MEMORY_TARGET_MB)
+    records.append(r)
 
 
 def _disparity_map(records, quick):
@@ -183,6 +240,17 @@ def _spaam(records, quick):
     f = fit_gc_eye_nc(alh, d.left, "left", u.model, loo=False, refuse=False)
     records.append(_rec("spaam", "gc-eye-nc", None, abs(f.nc_m - u.model.nc_m) * 1e3, "mm (|nc - nc_true|)",
                         len(ts), samples=ts, centre_error_mm=float(np.linalg.norm(f.eye_position_m - C) * 1e3)))
+    # SPAAM as `calibrate spaam` runs it (every model, each validated by leave-one-out, the best
+    # chosen) on 10,000 alignments of one eye: the closed-form leave-one-out's scale
+    from calibration.spaam import fit_auto, rotation_center_estimate as rce
+
+    X10 = spread_points(v, d, "left", 10_000, [0.5, 0.8, 1.1, 1.5, 2.0], rng)
+    al10 = simulate_alignments(v, d, "left", X10, rng, noise_px=2.0)
+    ts = _times(lambda: fit_auto(al10, screen=d.left, eye="left", model=avg), 2 if quick else 5, warm=1)
+    best, fits10, _ = fit_auto(al10, screen=d.left, eye="left", model=avg)
+    records.append(_rec("spaam", "auto-10000", None, float(np.linalg.norm(rce(best, avg, "left") - C) * 1e3),
+                        "mm (|C - C_true|)", len(ts), samples=ts, chosen=best.model,
+                        validation={k: f.loo_method for k, f in fits10.items()}, n_alignments=10_000))
 
 
 def _station(records, quick, workdir: Path):
@@ -371,15 +439,100 @@ def _scoring_and_render(records, quick):
 
 
 def _demo(records, quick, workdir: Path):
-    from arcal.pipeline.demo import run_demo
-    from arcal.profiles import load_headset, load_user
+    """``arcal demo`` as a user runs it (a new process: its start-up counted), wall seconds; its
+    stages from the report's ``timings_s``."""
+    import json
+    import subprocess
+    import sys
 
+    out = workdir / "demo"
+    cmd = [sys.executable, "-c", "import sys; from arcal.cli.main import main; sys.exit(main())", "demo", "--out",
+           str(out), "--force"]
     t0 = time.perf_counter()
-    rep = run_demo(workdir / "demo", headset=load_headset("hololens1"), user=load_user("atypical"), quiet=True)
+    subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     total = time.perf_counter() - t0
+    rep = json.loads((out / "report.json").read_text())
     for k, v in rep["timings_s"].items():
         records.append(_rec("demo", k, float(v), float("nan"), "-", 1))
-    records.append(_rec("demo", "total", total, float("nan"), "-", 1, target_seconds=6.0))
+    records.append(_rec("demo", "total", total, float("nan"), "-", 1, target_seconds=6.0,
+                        includes="the arcal process's start-up (python, imports) and every stage"))
+
+
+def _sweep_spec(rendered: bool, n_users: int, n_units: int = 1):
+    from arcal.modes import SCORE_MODES
+    from arcal.pipeline.sweep import SweepSpec
+    from arcal.profiles import load_headset, load_station
+
+    return SweepSpec(headset=load_headset("hololens1"), n_users=n_users, n_units=n_units, seed=0,
+                     modes=tuple(SCORE_MODES), depths_m=(0.5, 1.0, 2.0), rendered=rendered, station=load_station())
+
+
+def _sweep_camera(workdir: Path) -> str:
+    from arcal.pipeline.sweep import calibrate_sweep_camera
+    from arcal.profiles import load_station
+
+    p = workdir / "sweep-camera" / "station.cameramodel"
+    if not p.exists():
+        p.parent.mkdir(parents=True, exist_ok=True)
+        calibrate_sweep_camera(load_station(), p.parent, seed=0)
+    return p.read_text()
+
+
+def _sweep_task(records, quick, workdir: Path):
+    """CPU seconds of one sweep task (unit, user: simulate the station, calibrate, score 4 modes x 3
+    depths) in a warm process, as a Dask worker runs it (one thread for BLAS and OpenCV)."""
+    from arcal.pipeline.sweep import run_task, warm_process
+
+    cam = _sweep_camera(workdir)
+    warm_process()
+    k = 2 if quick else 5
+    for rendered in (False, True):
+        spec = _sweep_spec(rendered, n_users=k + 1)
+        run_task(spec, cam, 0, 0)  # warm: the renderer's framebuffers, the kernels' caches
+        cpu, wall = [], []
+        for user in range(1, k + 1):
+            c0, t0 = time.process_time(), time.perf_counter()
+            run_task(spec, cam, 0, user)
+            cpu.append(time.process_time() - c0)
+            wall.append(time.perf_counter() - t0)
+        records.append(_rec("sweep-task", "rendered" if rendered else "analytic", None, float("nan"), "-", len(cpu),
+                            samples=cpu, seconds_kind="CPU seconds of the process (all its threads) per task",
+                            wall_seconds_median=float(np.median(wall)), unit_of_work="(unit, user): hololens1, "
+                            "station simulated and calibrated, 4 modes x 3 depths scored"))
+
+
+def _sweep_speedup(records, quick, workdir: Path):
+    """Tasks only (submit to last result) of the same analytic sweep on a LocalCluster of 1 and of
+    2 single-threaded workers, started once each and warm, runs alternating 1, 2, 1, 2 ... so that
+    drifts of the machine hit both alike. The speed-up: ratio of the medians."""
+    from dataclasses import replace
+
+    from arcal.pipeline.sweep import DaskEngine, run_sweep
+
+    cam = _sweep_camera(workdir)
+    n_tasks = 4 if quick else 8
+    pairs = 1 if quick else 3
+    times = {1: [], 2: []}
+    engines = {w: DaskEngine(workers=w) for w in (1, 2)}
+    try:
+        for i in range(pairs + 1):  # the first pair warms both clusters' workers: not counted
+            for w in ((1, 2) if i % 2 == 0 else (2, 1)):
+                spec = _sweep_spec(False, n_users=n_tasks, n_units=1)
+                spec = replace(spec, seed=100 + i)  # new tasks each run, alike for both
+                res = run_sweep(spec, workdir / f"sweep-{w}-{i}", engine="dask", quiet=True, camera_text=cam,
+                                dask_engine=engines[w], write_results=False)
+                if i:
+                    times[w].append(res["seconds"]["tasks_only"])
+    finally:
+        for e in engines.values():
+            e.close()
+    up = float(np.median(times[1]) / np.median(times[2]))
+    r = _rec("sweep-dask", "2 workers vs 1", None, float("nan"), "-", len(times[2]), samples=np.asarray(times[2]) / n_tasks,
+             seconds_kind="wall seconds per task with 2 workers", speed_up=up, target_speed_up=SWEEP_SPEEDUP_TARGET,
+             one_worker_seconds_per_task=[t / n_tasks for t in times[1]],
+             two_workers_seconds_per_task=[t / n_tasks for t in times[2]], tasks_per_run=n_tasks)
+    r["meets_target"] = bool(up >= SWEEP_SPEEDUP_TARGET)
+    records.append(r)
 
 
 def _gaze_replay(records, quick):
@@ -430,6 +583,8 @@ def run_bench(*, quick: bool = False, quiet: bool = False) -> list[dict]:
                  ("station", lambda: _station(records, quick, work)),
                  ("scoring and rendering", lambda: _scoring_and_render(records, quick)),
                  ("demo", lambda: _demo(records, quick, work)),
+                 ("sweep task", lambda: _sweep_task(records, quick, work)),
+                 ("sweep speed-up (Dask, 1 and 2 workers)", lambda: _sweep_speedup(records, quick, work)),
                  ("gaze replay", lambda: _gaze_replay(records, quick))]
         for i, (name, fn) in enumerate(steps):
             progress(f"bench: {name} ({i + 1}/{len(steps)})", quiet=quiet)

@@ -82,9 +82,13 @@ def _score_into(folder: Path, *, headset, user, calibration, modes, depths_m, tr
     extra = {**(extra or {}), "choice": choice.as_dict()}
     timings["mode_choice"] = time.perf_counter() - t0
     if quality is not None:
-        t0 = time.perf_counter()
-        quality, timings["calibration_quality"] = quality.result()
-        timings["calibration_quality_wait"] = time.perf_counter() - t0
+        future = quality
+
+        def quality():  # called by write_report once the results plot is made
+            t0 = time.perf_counter()
+            q, timings["calibration_quality"] = future.result()
+            timings["calibration_quality_wait"] = time.perf_counter() - t0
+            return q
     return write_report(folder, ev, setup=setup, timings_s=timings, mode_notes={m: list(c.notes) for m, c in configs.items()},
                         extra=extra, quality=quality)
 
@@ -238,10 +242,10 @@ def run_demo(out, *, headset: HeadsetProfile, user: UserProfile, station: str = 
     st = load_station(station)
     timings = {}
     with atomic_output_dir(out, force=force) as tmp:
-        pool = _quality_pool()
         t0 = time.perf_counter()
         truth = simulate_station(headset, user, st, tmp / "capture", seed=seed, quiet=quiet)
         timings["station_simulate"] = time.perf_counter() - t0
+        pool = _quality_pool()  # its imports overlap the (single-threaded) calibration below
         from arcal.profiles import user_from_dict
 
         user = user_from_dict(truth["user_profile"])  # where the user sits at use (seated, the headset slipped)

@@ -37,7 +37,7 @@ def _png(img) -> bytes:
     from PIL import Image
 
     buf = io.BytesIO()
-    Image.fromarray(img).save(buf, format="PNG", optimize=True)
+    Image.fromarray(img).save(buf, format="PNG")  # zlib level 6; optimize=True: 5x the time for 2 % smaller
     return buf.getvalue()
 
 

@@ -431,11 +431,12 @@ def _strip_private(d):
 
 def write_report(folder: Path, ev: Evaluation, *, setup: dict, timings_s: dict, mode_notes: dict,
                  extra: dict | None = None, tolerance_arcmin: float = DEFAULT_TOLERANCE_ARCMIN,
-                 tolerance_jnd: float = DEFAULT_TOLERANCE_JND, command_line=None, quality: dict | None = None) -> dict:
+                 tolerance_jnd: float = DEFAULT_TOLERANCE_JND, command_line=None, quality=None) -> dict:
     """Write report.json and report.html into ``folder`` (a folder being built atomically): the one
     writer of report.json (:func:`write_report_json`). ``timings_s`` gains ``report``: the time this
-    took. ``quality``: :func:`calibration_quality` of this folder made already (``arcal demo`` makes
-    it while the scoring runs); by default made here."""
+    took. ``quality``: :func:`calibration_quality` of this folder made already, or a function that
+    returns it (``arcal demo`` makes it in another process while the scoring runs); by default made
+    here."""
     import time
 
     t0 = time.perf_counter()
@@ -445,8 +446,12 @@ def write_report(folder: Path, ev: Evaluation, *, setup: dict, timings_s: dict, 
         rec = {k: v for k, v in r.items() if k not in ("eye_points_m",)}
         rec["eye_points_m"] = np.asarray(r["eye_points_m"]).tolist()
         results.append(rec)
+    # the results plot first: it needs only the scores, while ``quality`` may still be being made
+    plots = P.results_png(ev.records, jnd_level=tolerance_jnd, tolerance_arcmin=tolerance_arcmin)
     if quality is None:
         quality = calibration_quality(folder, extra or {})
+    elif callable(quality):
+        quality = quality()
     depths = sorted({r["depth_m"] for r in ev.records})
     unc = _calibration_uncertainty(quality.get("_cal"), depths)
     v = verdict(results, tolerance_arcmin=tolerance_arcmin, tolerance_jnd=tolerance_jnd, uncertainty=unc)
@@ -457,7 +462,6 @@ def write_report(folder: Path, ev: Evaluation, *, setup: dict, timings_s: dict, 
         report.update(extra)
     report["calibration_quality"] = _strip_private({k: v for k, v in quality.items() if k != "_cal"})
     report["provenance"] = _provenance(folder, quality, extra or {}, command_line, setup)
-    plots = P.results_png(ev.records, jnd_level=tolerance_jnd, tolerance_arcmin=tolerance_arcmin)
     (folder / "plots.png").write_bytes(plots)
     zoom = _zoom_scales(ev, depths)
     report["timings_s"]["report"] = time.perf_counter() - t0
