@@ -114,6 +114,48 @@ def _intersect_rays(origins, dirs):
     return np.linalg.solve(A, b)
 
 
+def screen_residuals_jacobian(p, poses, obs, R0, pitch0: float, q0, display_px_by_id, lens: str, intr):
+    """The screen fit's pixel residuals (n,) and their Jacobian (n, 7 [+ 6 per view]) in closed form.
+
+    ``p``: the screen's centre (3, m), a rotation vector applied before ``R0`` (3) and the log of its
+    pitch over ``pitch0`` (1); ``poses``: per view a rotation vector applied before the reported
+    R_head_cam and a translation (6 each), or None; ``obs``: per view (corner ids, detected camera
+    pixels (m, 2), R_head_cam, position_m); ``q0``: the display's centre pixel. mrcal's projection
+    gradient, OpenCV's Rodrigues derivative (3 x 9, row k = dR/dw_k); tests hold it to central
+    differences."""
+    import cv2
+    import mrcal
+
+    c = np.asarray(p[:3], float)
+    Rw, dRw = cv2.Rodrigues(np.asarray(p[3:6], np.float64))
+    pitch = pitch0 * math.exp(p[6])
+    nv = len(obs)
+    rs, blocks = [], []
+    for k, (ids, q, Rc, pos) in enumerate(obs):
+        Rck, posk, dRd = Rc, pos, None
+        if poses is not None:
+            Rd, dRd = cv2.Rodrigues(np.asarray(poses[6 * k:6 * k + 3], np.float64))
+            Rck, posk = Rd @ Rc, pos + poses[6 * k + 3:6 * k + 6]
+        d = (display_px_by_id[ids] - q0) * pitch
+        v = d[:, :1] * R0[:, 0] + d[:, 1:2] * R0[:, 1]  # the corner about c, before the screen's rotation
+        Xc = v @ Rw.T  # X - c
+        diff = c + Xc - posk
+        qh, dq_dpc, _ = mrcal.project(np.ascontiguousarray(diff @ Rck), lens, intr, get_gradients=True)
+        rs.append((qh - q).ravel())
+        G = dq_dpc @ Rck.T  # (m, 2, 3): d pixel / d X (pc = Rck^T (X - pos))
+        Jk = np.zeros((len(ids), 2, 7 + (0 if poses is None else 6 * nv)))
+        Jk[:, :, 0:3] = G
+        for j in range(3):
+            Jk[:, :, 3 + j] = np.einsum("mij,mj->mi", G, v @ dRw[j].reshape(3, 3).T)
+        Jk[:, :, 6] = np.einsum("mij,mj->mi", G, Xc)  # pitch = pitch0 exp(s): dX/ds = X - c
+        if poses is not None:
+            for j in range(3):  # Rck = Rd(delta) Rc: d pc / d delta_j = Rc^T dRd_j^T (X - pos)
+                Jk[:, :, 7 + 6 * k + j] = np.einsum("mij,mj->mi", dq_dpc, diff @ dRd[j].reshape(3, 3) @ Rc)
+            Jk[:, :, 7 + 6 * k + 3:7 + 6 * k + 6] = -G
+        blocks.append(Jk.reshape(-1, Jk.shape[2]))
+    return np.concatenate(rs), np.concatenate(blocks)
+
+
 def fit_screen(eye: str, views, model, display_px_by_id: np.ndarray, size_px, *,
                intrinsics_cov: np.ndarray | None = None) -> ScreenFit:
     """Fit one eye's virtual screen.
@@ -192,9 +234,23 @@ def fit_screen(eye: str, views, model, display_px_by_id: np.ndarray, size_px, *,
             out.append((mrcal.project(pc, lens, intr) - q).ravel())
         return np.concatenate(out)
 
+    px_by_id = np.asarray(display_px_by_id, float)
+
+    def pixel_resid_jac(p, poses=None):
+        return screen_residuals_jacobian(p, poses, obs, R0, pitch0, q0, px_by_id, lens, intr)
+
+    memo: dict = {}
+
+    def _both(p, poses):
+        key = (np.asarray(p).tobytes(), None if poses is None else np.asarray(poses).tobytes())
+        if memo.get("key") != key:
+            memo["key"], memo["val"] = key, pixel_resid_jac(p, poses)
+        return memo["val"]
+
     p0 = np.r_[c0, 0.0, 0.0, 0.0, 0.0]
     xs = np.r_[1e-3, 1e-3, 1e-3, 1e-4, 1e-4, 1e-4, 1e-4]
-    sol = least_squares(pixel_resid, p0, method="lm", x_scale=xs, xtol=1e-15, ftol=1e-15)
+    sol = least_squares(lambda p: _both(p, None)[0], p0, jac=lambda p: _both(p, None)[1], method="lm", x_scale=xs,
+                        xtol=1e-15, ftol=1e-15)
     n = len(sol.fun)
     # 4. the rig's pose uncertainty, where stated: each view's pose a parameter with that prior
     stated = [((v[4] if len(v) > 4 else None) or 0.0, (v[5] if len(v) > 5 else None) or 0.0) for v in views]
@@ -206,8 +262,14 @@ def fit_screen(eye: str, views, model, display_px_by_id: np.ndarray, size_px, *,
         def resid(p, intr=intr):
             return np.r_[pixel_resid(p[:7], p[7:], intr) / sigma_px, p[7:] / sig]
 
-        sol = least_squares(resid, np.r_[sol.x, np.zeros(6 * nv)], method="lm", x_scale=np.r_[xs, sig],
-                            xtol=1e-15, ftol=1e-15)
+        def whitened(p):
+            r, J = _both(p[:7], p[7:])
+            prior = np.zeros((len(sig), len(p)))
+            prior[:, 7:] = np.diag(1.0 / sig)
+            return np.r_[r / sigma_px, p[7:] / sig], np.vstack([J / sigma_px, prior])
+
+        sol = least_squares(lambda p: whitened(p)[0], np.r_[sol.x, np.zeros(6 * nv)], jac=lambda p: whitened(p)[1],
+                            method="lm", x_scale=np.r_[xs, sig], xtol=1e-15, ftol=1e-15)
         fun_px = sol.fun[:n] * sigma_px
         J = sol.jac  # whitened
         dof = max(n - 7, 1)  # the prior rows add as many equations as pose parameters

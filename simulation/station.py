@@ -144,8 +144,11 @@ def _quad_pose_for_screen(screen) -> np.ndarray:
 
 
 def simulate_station(headset: HeadsetProfile, user: UserProfile, station: StationProfile, out_dir, *,
-                     seed: int = 0, force: bool = False, quiet: bool = False) -> dict:
-    """Render and write a full station capture into ``out_dir`` (atomically). Returns the truth."""
+                     seed: int = 0, force: bool = False, quiet: bool = False,
+                     png_compress_level: int = PNG_COMPRESS_LEVEL) -> dict:
+    """Render and write a full station capture into ``out_dir`` (atomically). Returns the truth.
+    ``png_compress_level``: zlib level of the images (lossless at any level; a sweep's tasks, whose
+    captures live for a second in a temporary folder, write 0: no compression)."""
     from PIL import Image
 
     rng = np.random.default_rng(seed)
@@ -196,7 +199,7 @@ def simulate_station(headset: HeadsetProfile, user: UserProfile, station: Statio
                 retakes += 1
                 T = board_poses(1, board, K, (W, H), rng, start=len(poses) + retakes)[0]
             name = f"intrinsics/{i:03d}.png"
-            Image.fromarray(img).save(tmp / name, compress_level=PNG_COMPRESS_LEVEL)
+            Image.fromarray(img).save(tmp / name, compress_level=png_compress_level)
             manifest["intrinsics"].append({"image": name})
         # 2. through the display: the display's light only (a dark station)
         pattern_img = pattern.image(headset.width_px, headset.height_px)
@@ -220,7 +223,7 @@ def simulate_station(headset: HeadsetProfile, user: UserProfile, station: Statio
                 img = lens.distort(renderer.render_red(dscene, node, size_px=(Wr, Hr)))
                 dscene.remove_node(node)
                 name = f"display/{eye}_{j:02d}.png"
-                Image.fromarray(img).save(tmp / name, compress_level=PNG_COMPRESS_LEVEL)
+                Image.fromarray(img).save(tmp / name, compress_level=png_compress_level)
                 # ... and the pose the rig reports: off by its stated uncertainty
                 R_rep = R_true @ Rotation.from_rotvec(rng.normal(0.0, station.pose_rotation_sd_rad, 3)).as_matrix()
                 pos_rep = pos + rng.normal(0.0, station.pose_position_sd_m, 3)

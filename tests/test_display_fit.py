@@ -5,6 +5,7 @@ noise."""
 
 import math
 
+import cv2
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
@@ -104,3 +105,36 @@ def test_spaam_display_term_matches_a_monte_carlo():
     mc = np.std(np.array(Cs), axis=0, ddof=1)
     np.testing.assert_allclose(lin, mc, rtol=0.25)  # sd of an sd from 150 draws: 6 %; plus nonlinearity
     assert lin[0] > 1e-4  # the term is there to compare
+
+
+def test_screen_residual_jacobian_matches_central_differences():
+    """The display fit's closed-form Jacobian (screen centre, rotation, pitch, and each view's
+    pose) against central differences of its own residuals, through a distorted lens."""
+    from calibration.display import screen_residuals_jacobian
+
+    rng = np.random.default_rng(8)
+    lens = "LENSMODEL_OPENCV5"
+    intr = np.array([900.0, 905.0, 640.0, 480.0, -0.05, 0.02, 1e-4, -2e-4, 0.001])
+    R0 = np.diag([1.0, -1.0, -1.0])  # screen x right, y down, facing the viewer
+    px = rng.uniform(0, 1000, (40, 2))
+    obs = []
+    for k in range(3):
+        ids = np.sort(rng.choice(40, 25, replace=False))
+        Rc = np.diag([1.0, -1.0, -1.0]) @ cv2.Rodrigues(rng.normal(0, 0.02, 3))[0]
+        obs.append((ids, rng.uniform(300, 700, (25, 2)), Rc, rng.normal(0, 0.01, 3)))
+    p = np.r_[0.01, -0.02, -1.9, rng.normal(0, 0.01, 3), 0.003]
+    poses = rng.normal(0, 1e-3, 6 * len(obs))
+    q0 = np.array([499.5, 499.5])
+    for ps in (None, poses):
+        r, J = screen_residuals_jacobian(p, ps, obs, R0, 5e-4, q0, px, lens, intr)
+        x = np.r_[p, ps] if ps is not None else p
+        num = np.empty_like(J)
+        for j in range(len(x)):
+            h = 1e-6 if j < 3 or j >= 7 and (j - 7) % 6 >= 3 else 1e-7
+            e = np.zeros(len(x))
+            e[j] = h
+            f = [screen_residuals_jacobian((x + s * e)[:7], None if ps is None else (x + s * e)[7:], obs, R0, 5e-4, q0,
+                                           px, lens, intr)[0] for s in (1, -1)]
+            num[:, j] = (f[0] - f[1]) / (2 * h)
+        scale = np.abs(num).max(axis=0)
+        assert np.all(np.abs(J - num).max(axis=0) <= 1e-5 * scale + 1e-6), np.abs(J - num).max(axis=0) / scale

@@ -271,17 +271,20 @@ def _station(records, quick, workdir: Path):
     dets = [detect_charuco(read_image(p), cap.intrinsics_board) for p in cap.intrinsics_images]
     cal = calibrate_camera(dets, cap.intrinsics_board, cap.camera_size_px)
     K = np.asarray(truth["camera_K"])
+    dist_true = np.asarray(truth["camera_distortion_opencv"], float)
     W, H = cap.camera_size_px
     gu, gv = np.meshgrid(np.linspace(0.05, 0.95, 7) * (W - 1), np.linspace(0.05, 0.95, 5) * (H - 1))
     q = np.stack([gu.ravel(), gv.ravel()], -1)
-    p = np.c_[(q - K[:2, 2]) / K[0, 0], np.ones(len(q))] * 2.0  # true pinhole rays at 2 m
+    # the true camera's rays (its OpenCV lens, mrcal's exact unprojection of that model) at 2 m
+    p = mrcal.unproject(q, "LENSMODEL_OPENCV5", np.r_[K[0, 0], K[1, 1], K[0, 2], K[1, 2], dist_true], normalize=True)
+    p = p / p[:, 2:3] * 2.0
     e_mr = np.linalg.norm(mrcal.project(p, *cal.model.intrinsics()) - q, axis=1)
     oc = cal.opencv
     Ko = np.array([[oc["fx"], 0, oc["cx"]], [0, oc["fy"], oc["cy"]], [0, 0, 1]])
     qo, _ = cv2.projectPoints(p, np.zeros(3), np.zeros(3), Ko, np.asarray(oc["distortion"], float))
     e_oc = np.linalg.norm(qo.reshape(-1, 2) - q, axis=1)
     records.append(_rec("camera-intrinsics", "mrcal", cal.seconds, float(np.sqrt(np.mean(e_mr ** 2))),
-                        "px RMS vs the true camera (7x5 grid, 2 m)", 1, rms_px=cal.rms_px))
+                        "px RMS vs the true camera (7x5 grid, 2 m)", 1, rms_px=cal.rms_px, true_lens="OpenCV5 " + str(dist_true.tolist())))
     records.append(_rec("camera-intrinsics", "opencv", oc["seconds"], float(np.sqrt(np.mean(e_oc ** 2))),
                         "px RMS vs the true camera (7x5 grid, 2 m)", 1, rms_px=oc["rms_px"]))
     t0 = time.perf_counter()
@@ -478,27 +481,50 @@ def _sweep_camera(workdir: Path) -> str:
     return p.read_text()
 
 
-def _sweep_task(records, quick, workdir: Path):
-    """CPU seconds of one sweep task (unit, user: simulate the station, calibrate, score 4 modes x 3
-    depths) in a warm process, as a Dask worker runs it (one thread for BLAS and OpenCV)."""
+def sweep_task_seconds(camera_path: str, rendered: bool, k: int) -> dict:
+    """CPU and wall seconds of ``k`` sweep tasks (users 1..k of unit 0) in this process after one
+    untimed task, as a Dask worker runs them: set up by :func:`arcal.pipeline.sweep.warm_process`,
+    one thread for BLAS and OpenCV (:func:`arcal.pipeline.sweep.run_task`)."""
     from arcal.pipeline.sweep import run_task, warm_process
 
-    cam = _sweep_camera(workdir)
+    cam = Path(camera_path).read_text()
     warm_process()
-    k = 2 if quick else 5
+    spec = _sweep_spec(rendered, n_users=k + 1)
+    run_task(spec, cam, 0, 0)  # warm: the renderer's framebuffers, the kernels' caches
+    cpu, wall = [], []
+    for user in range(1, k + 1):
+        c0, t0 = time.process_time(), time.perf_counter()
+        run_task(spec, cam, 0, user)
+        cpu.append(time.process_time() - c0)
+        wall.append(time.perf_counter() - t0)
+    return {"cpu": cpu, "wall": wall}
+
+
+def _sweep_task(records, quick, workdir: Path):
+    """CPU seconds of one sweep task (unit, user: simulate the station, calibrate, score 4 modes x 3
+    depths), in a fresh process set up as a Dask worker is (LP_NUM_THREADS=1: Mesa's llvmpipe
+    single-threaded, as :class:`arcal.pipeline.sweep.DaskEngine` starts its workers)."""
+    import json
+    import os
+    import subprocess
+    import sys
+
+    _sweep_camera(workdir)
+    cam = workdir / "sweep-camera" / "station.cameramodel"
+    env = {**os.environ, "LP_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1",
+           "MKL_NUM_THREADS": "1", "PYOPENGL_PLATFORM": "egl"}
+    k = 3 if quick else 6
     for rendered in (False, True):
-        spec = _sweep_spec(rendered, n_users=k + 1)
-        run_task(spec, cam, 0, 0)  # warm: the renderer's framebuffers, the kernels' caches
-        cpu, wall = [], []
-        for user in range(1, k + 1):
-            c0, t0 = time.process_time(), time.perf_counter()
-            run_task(spec, cam, 0, user)
-            cpu.append(time.process_time() - c0)
-            wall.append(time.perf_counter() - t0)
-        records.append(_rec("sweep-task", "rendered" if rendered else "analytic", None, float("nan"), "-", len(cpu),
-                            samples=cpu, seconds_kind="CPU seconds of the process (all its threads) per task",
-                            wall_seconds_median=float(np.median(wall)), unit_of_work="(unit, user): hololens1, "
-                            "station simulated and calibrated, 4 modes x 3 depths scored"))
+        code = ("import json, sys; from arcal.pipeline.bench import sweep_task_seconds; "
+                f"print(json.dumps(sweep_task_seconds({str(cam)!r}, {rendered}, {k})))")
+        out = subprocess.run([sys.executable, "-c", code], env=env, check=True, capture_output=True, text=True).stdout
+        res = json.loads(out.strip().splitlines()[-1])
+        records.append(_rec("sweep-task", "rendered" if rendered else "analytic", None, float("nan"), "-",
+                            len(res["cpu"]), samples=res["cpu"],
+                            seconds_kind="CPU seconds of the process (all its threads) per task",
+                            wall_seconds_median=float(np.median(res["wall"])), unit_of_work="(unit, user): "
+                            "hololens1, station simulated and calibrated, 4 modes x 3 depths scored",
+                            process="fresh, as a Dask worker: LP_NUM_THREADS=1, one BLAS thread"))
 
 
 def _sweep_speedup(records, quick, workdir: Path):

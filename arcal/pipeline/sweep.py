@@ -181,7 +181,8 @@ def _run_task(spec, camera_text, unit_index, user_index):
     calibration, measured, why = None, {}, ""
     with tempfile.TemporaryDirectory(prefix="arcal-sweep-task-") as td:
         td = Path(td)
-        truth = simulate_station(seen, user, station, td / "capture", seed=station_seed, quiet=True)
+        truth = simulate_station(seen, user, station, td / "capture", seed=station_seed, quiet=True,
+                                 png_compress_level=0)
         from arcal.profiles import user_from_dict
 
         user = user_from_dict(truth["user_profile"])  # at use: seated at its eye relief, the headset slipped
@@ -341,17 +342,28 @@ class DaskEngine:
             import dask
 
             dask.config.set({"distributed.nanny.pre-spawn-environ": env})
+            # no dashboard; the scheduler's HTTP server (health, metrics) on a free port, not 8787:
+            # two clusters at once (the bench's 1 and 2 workers) then start without a warning
             self.cluster = LocalCluster(n_workers=int(workers), threads_per_worker=1, processes=True,
-                                        memory_limit=memory_limit, dashboard_address=None, silence_logs=40)
+                                        memory_limit=memory_limit, dashboard_address=None, silence_logs=40,
+                                        scheduler_kwargs={"dashboard_address": ":0"})
             self.client = Client(self.cluster)
             self.client.wait_for_workers(int(workers))
         self.client.run(_worker_setup, lp_threads)
         self.start_seconds = time.perf_counter() - t0
 
     def close(self):
-        self.client.close()
-        if self.cluster is not None:
-            self.cluster.close()
+        import logging
+
+        quiet = logging.getLogger("distributed")  # its INFO lines on closing are not the user's news
+        level = quiet.level
+        quiet.setLevel(logging.WARNING)
+        try:
+            self.client.close()
+            if self.cluster is not None:
+                self.cluster.close()
+        finally:
+            quiet.setLevel(level)
 
     def __enter__(self):
         return self
