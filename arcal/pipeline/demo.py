@@ -52,9 +52,11 @@ def _configs(headset, user, calibration, modes, tracker, ipd_setting_m, seed, tu
 
 
 def _score_into(folder: Path, *, headset, user, calibration, modes, depths_m, tracker, ipd_setting_m, seed,
-                rendered, timings, extra=None, quiet=False, tuning_noise_arcmin=TUNING_NOISE_ARCMIN, quality=None):
+                rendered, timings, extra=None, quiet=False, tuning_noise_arcmin=TUNING_NOISE_ARCMIN, quality=None,
+                pool=None):
     """Score every mode at every depth and write the report into ``folder``. ``quality``: a future
-    of the report's calibration-quality section, made meanwhile (``arcal demo``)."""
+    of the report's calibration-quality section, made meanwhile, and ``pool`` the process making it,
+    which then makes the results plot too (``arcal demo``)."""
     t0 = time.perf_counter()
     configs = _configs(headset, user, calibration, modes, tracker, ipd_setting_m, seed, tuning_noise_arcmin)
     timings["render_configs"] = time.perf_counter() - t0
@@ -89,8 +91,18 @@ def _score_into(folder: Path, *, headset, user, calibration, modes, depths_m, tr
             q, timings["calibration_quality"] = future.result()
             timings["calibration_quality_wait"] = time.perf_counter() - t0
             return q
+    plots = None
+    if pool is not None:
+        from arcal.pipeline.report import results_plot
+
+        made = _Fallback(_submit(pool, results_plot, ev.records), lambda: results_plot(ev.records))
+
+        def plots():
+            import scipy.stats  # noqa: F401 - the verdict's; loaded while the helper finishes
+
+            return made.result()
     return write_report(folder, ev, setup=setup, timings_s=timings, mode_notes={m: list(c.notes) for m, c in configs.items()},
-                        extra=extra, quality=quality)
+                        extra=extra, quality=quality, plots=plots)
 
 
 def _timed_quality(folder: Path):
@@ -102,6 +114,13 @@ def _timed_quality(folder: Path):
     return q, time.perf_counter() - t0
 
 
+def _camera_section(path: Path) -> None:
+    """Make (and remember, in this process) the report's camera section of the model at ``path``."""
+    from arcal.pipeline.report import _camera_quality
+
+    _camera_quality(path)
+
+
 def _warm_quality_process():
     import matplotlib.pyplot  # noqa: F401 - the imports are most of a fresh process's first second
     import mrcal  # noqa: F401
@@ -110,17 +129,15 @@ def _warm_quality_process():
 
 
 def _quality_pool():
-    """One spawned worker process for the report's calibration-quality section, started now so that
-    its imports overlap the station's simulation; None where no process can be started."""
-    import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor
+    """The helper process (:mod:`arcal.pipeline.helper_process`) for the report's calibration-quality
+    section, started now so that its imports overlap this process's work; None where it cannot start."""
+    from arcal.pipeline.helper_process import HelperGone, HelperProcess
 
     try:
-        pool = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"),
-                                   initializer=_warm_quality_process)
-        pool.submit(int)  # the process starts on the first submission
+        pool = HelperProcess()
+        pool.submit(_warm_quality_process)
         return pool
-    except (OSError, RuntimeError):
+    except HelperGone:
         return None
 
 
@@ -134,32 +151,39 @@ class _Done:
         return self.value
 
 
+def _submit(pool, fn, *args):
+    """``pool.submit(fn, *args)``, or None where the helper is missing or gone."""
+    from arcal.pipeline.helper_process import HelperGone
+
+    if pool is None:
+        return None
+    try:
+        return pool.submit(fn, *args)
+    except HelperGone:
+        return None
+
+
 def _submit_quality(pool, folder: Path):
     """A future of :func:`_timed_quality` on ``pool``; made here when the pool is missing or broken."""
-    from concurrent.futures.process import BrokenProcessPool
-
-    if pool is not None:
-        try:
-            fut = pool.submit(_timed_quality, folder)
-            return _Fallback(fut, folder)
-        except (BrokenProcessPool, RuntimeError, OSError):
-            pass
-    return _Done(_timed_quality(folder))
+    fut = _submit(pool, _timed_quality, folder)
+    return _Fallback(fut, lambda: _timed_quality(folder)) if fut is not None else _Done(_timed_quality(folder))
 
 
 class _Fallback:
-    """The worker's result, or the section made here if the worker died."""
+    """The worker's result, or ``here()`` if there is no worker or it died."""
 
-    def __init__(self, fut, folder):
-        self.fut, self.folder = fut, folder
+    def __init__(self, fut, here):
+        self.fut, self.here = fut, here
 
     def result(self):
-        from concurrent.futures.process import BrokenProcessPool
+        from arcal.pipeline.helper_process import HelperGone
 
+        if self.fut is None:
+            return self.here()
         try:
             return self.fut.result()
-        except (BrokenProcessPool, OSError):
-            return _timed_quality(self.folder)
+        except HelperGone:
+            return self.here()
 
 
 def calibrate_station_camera(cap, *, quiet: bool = False):
@@ -242,10 +266,10 @@ def run_demo(out, *, headset: HeadsetProfile, user: UserProfile, station: str = 
     st = load_station(station)
     timings = {}
     with atomic_output_dir(out, force=force) as tmp:
+        pool = _quality_pool()  # its imports overlap this process's own (pyrender, OpenGL) below
         t0 = time.perf_counter()
         truth = simulate_station(headset, user, st, tmp / "capture", seed=seed, quiet=quiet)
         timings["station_simulate"] = time.perf_counter() - t0
-        pool = _quality_pool()  # its imports overlap the (single-threaded) calibration below
         from arcal.profiles import user_from_dict
 
         user = user_from_dict(truth["user_profile"])  # where the user sits at use (seated, the headset slipped)
@@ -255,6 +279,7 @@ def run_demo(out, *, headset: HeadsetProfile, user: UserProfile, station: str = 
         cam = calibrate_station_camera(cap, quiet=quiet)
         (tmp / "station.cameramodel").write_text(cam.cameramodel_text())
         timings["camera_intrinsics"] = time.perf_counter() - t0
+        _submit(pool, _camera_section, tmp / "station.cameramodel")  # made now, remembered there for the report
 
         meas, cal, fits, eyes = measure_and_fit(cap, cam.model, tmp, camera_path=tmp / "station.cameramodel",
                                                 timings=timings, quiet=quiet)
@@ -277,10 +302,10 @@ def run_demo(out, *, headset: HeadsetProfile, user: UserProfile, station: str = 
             report = _score_into(tmp, headset=headset, user=user, calibration=calibration, modes=DEFAULT_MODES,
                                  depths_m=DEFAULT_DEPTHS_M, tracker=tracker, ipd_setting_m=user.ipd_setting_m,
                                  seed=seed, rendered=True, timings=timings, extra={"station": station_summary},
-                                 quiet=quiet, tuning_noise_arcmin=tuning_noise_arcmin, quality=quality)
+                                 quiet=quiet, tuning_noise_arcmin=tuning_noise_arcmin, quality=quality, pool=pool)
         finally:
-            if pool is not None:
-                pool.shutdown(wait=True, cancel_futures=True)
+            if pool is not None:  # its process exits once it has answered (nothing is left for it)
+                pool.close()
     return report
 
 

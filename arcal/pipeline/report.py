@@ -10,6 +10,7 @@ capture's truth.json gives a clearly labelled simulation check; truth never feed
 from __future__ import annotations
 
 import datetime as _dt
+import functools
 import hashlib
 import json
 import math
@@ -193,6 +194,13 @@ def _blank_isolated_spikes(sd: np.ndarray, factor: float = 3.0) -> tuple[np.ndar
 
 
 def _camera_quality(path: Path) -> dict | None:
+    """The camera section: mrcal's residuals and projection uncertainty of the model at ``path``
+    (remembered per file content: ``arcal demo`` has it made as soon as the model is written)."""
+    return _camera_quality_of(str(path), _sha256(Path(path)))
+
+
+@functools.lru_cache(maxsize=2)
+def _camera_quality_of(path: str, sha256: str | None) -> dict | None:
     import mrcal
 
     from calibration.camera import load_cameramodel
@@ -431,12 +439,12 @@ def _strip_private(d):
 
 def write_report(folder: Path, ev: Evaluation, *, setup: dict, timings_s: dict, mode_notes: dict,
                  extra: dict | None = None, tolerance_arcmin: float = DEFAULT_TOLERANCE_ARCMIN,
-                 tolerance_jnd: float = DEFAULT_TOLERANCE_JND, command_line=None, quality=None) -> dict:
+                 tolerance_jnd: float = DEFAULT_TOLERANCE_JND, command_line=None, quality=None, plots=None) -> dict:
     """Write report.json and report.html into ``folder`` (a folder being built atomically): the one
     writer of report.json (:func:`write_report_json`). ``timings_s`` gains ``report``: the time this
     took. ``quality``: :func:`calibration_quality` of this folder made already, or a function that
     returns it (``arcal demo`` makes it in another process while the scoring runs); by default made
-    here."""
+    here. ``plots``: the results plot (PNG bytes) made already, or a function that returns it."""
     import time
 
     t0 = time.perf_counter()
@@ -447,7 +455,10 @@ def write_report(folder: Path, ev: Evaluation, *, setup: dict, timings_s: dict, 
         rec["eye_points_m"] = np.asarray(r["eye_points_m"]).tolist()
         results.append(rec)
     # the results plot first: it needs only the scores, while ``quality`` may still be being made
-    plots = P.results_png(ev.records, jnd_level=tolerance_jnd, tolerance_arcmin=tolerance_arcmin)
+    if plots is None:
+        plots = results_plot(ev.records, tolerance_jnd=tolerance_jnd, tolerance_arcmin=tolerance_arcmin)
+    elif callable(plots):
+        plots = plots()
     if quality is None:
         quality = calibration_quality(folder, extra or {})
     elif callable(quality):
@@ -470,6 +481,12 @@ def write_report(folder: Path, ev: Evaluation, *, setup: dict, timings_s: dict, 
         render_html(to_jsonable(report), plots=plots, pictures=ev.pictures, quality=quality, zoom_arcmin=zoom),
         encoding="utf-8")
     return report
+
+
+def results_plot(records, *, tolerance_jnd: float = DEFAULT_TOLERANCE_JND,
+                 tolerance_arcmin: float = DEFAULT_TOLERANCE_ARCMIN) -> bytes:
+    """The report's results plot (PNG) of scored records."""
+    return P.results_png(records, jnd_level=tolerance_jnd, tolerance_arcmin=tolerance_arcmin)
 
 
 def write_report_json(folder: Path, report: dict) -> Path:

@@ -1,0 +1,170 @@
+"""A second Python process for work that needs only files and plain arguments: ``arcal demo`` has
+its report's calibration-quality plots made there while it scores (the machine's second core).
+
+Not :mod:`multiprocessing`: its ``spawn`` start re-imports the caller's main script in the child,
+which runs an unguarded script's work a second time; here the child is ``python -c`` importing
+only this module. Calls go over the child's stdin and stdout as length-prefixed pickles (functions
+by module and name), answered in order; the child's own printing goes to stderr. A call whose
+child has died raises :class:`HelperGone`, and the caller does the work itself.
+"""
+
+from __future__ import annotations
+
+import os
+import pickle
+import struct
+import subprocess
+import sys
+
+from arcal.errors import ArcalError
+
+__all__ = ["HelperProcess", "HelperGone"]
+
+_HEADER = struct.Struct("<Q")
+#: How long a caller waits for one answer before it gives the helper up (and does the work itself).
+HELPER_TIMEOUT_S = 300.0
+
+
+class HelperGone(ArcalError):
+    """The helper process is not there (it could not start, or it died)."""
+
+
+def _write(stream, obj) -> None:
+    data = pickle.dumps(obj, protocol=pickle.HIGHEST_PROTOCOL)
+    stream.write(_HEADER.pack(len(data)))
+    stream.write(data)
+    stream.flush()
+
+
+def _read_bytes(stream) -> bytes:
+    head = stream.read(_HEADER.size)
+    if len(head) < _HEADER.size:
+        raise EOFError("the stream ended")
+    (n,) = _HEADER.unpack(head)
+    data = stream.read(n)
+    if len(data) < n:
+        raise EOFError("the stream ended inside a message")
+    return data
+
+
+def _read(stream):
+    return pickle.loads(_read_bytes(stream))
+
+
+class _Call:
+    """One submitted call: :meth:`result` waits for its answer."""
+
+    def __init__(self, helper: "HelperProcess", index: int):
+        self.helper, self.index = helper, index
+
+    def result(self, timeout_s: float = HELPER_TIMEOUT_S):
+        return self.helper._result(self.index, timeout_s)
+
+
+class HelperProcess:
+    """``submit(fn, *args)`` runs ``fn(*args)`` in the helper, in submission order. ``warm``: a
+    module to import as the helper starts (its imports then overlap the caller's work). Answers
+    are drained by a thread as they come (a large answer never blocks the helper) and requests are
+    queued by one in the helper (a submission never waits for the helper's current call)."""
+
+    def __init__(self, *, warm: str | None = None):
+        import threading
+
+        code = "from arcal.pipeline.helper_process import _serve; _serve(%r)" % (warm,)
+        try:
+            self.proc = subprocess.Popen([sys.executable, "-c", code], stdin=subprocess.PIPE, stdout=subprocess.PIPE)
+        except OSError as exc:
+            raise HelperGone(f"could not start a helper process: {exc}") from None
+        self._sent = 0
+        self._answers: dict = {}
+        self._gone: str | None = None
+        self._cv = threading.Condition()
+        threading.Thread(target=self._drain, name="arcal-helper-answers", daemon=True).start()
+
+    def _drain(self):
+        i = 0
+        while True:
+            try:
+                answer = _read(self.proc.stdout)
+            except (OSError, EOFError, pickle.UnpicklingError) as exc:
+                with self._cv:
+                    self._gone = str(exc)
+                    self._cv.notify_all()
+                return
+            with self._cv:
+                self._answers[i] = answer
+                self._cv.notify_all()
+            i += 1
+
+    def submit(self, fn, *args) -> _Call:
+        try:
+            _write(self.proc.stdin, (fn, args))
+        except (OSError, ValueError, pickle.PicklingError) as exc:
+            raise HelperGone(f"the helper process is gone ({exc})") from None
+        self._sent += 1
+        return _Call(self, self._sent - 1)
+
+    def _result(self, index: int, timeout_s: float):
+        import time
+
+        end = time.monotonic() + timeout_s
+        with self._cv:
+            while index not in self._answers:
+                if self._gone is not None:
+                    raise HelperGone(f"the helper process is gone ({self._gone})")
+                left = end - time.monotonic()
+                if left <= 0:
+                    self.proc.kill()
+                    raise HelperGone(f"the helper process did not answer in {timeout_s:g} s (stopped)")
+                self._cv.wait(left)
+            ok, value = self._answers.pop(index)
+        if not ok:
+            raise HelperGone(f"the helper's call failed: {value}")
+        return value
+
+    def close(self) -> None:
+        """No more calls: the helper exits once it has answered (not waited for)."""
+        try:
+            self.proc.stdin.close()
+        except OSError:
+            pass
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+def _serve(warm: str | None = None) -> None:  # the helper's main loop
+    import queue
+    import threading
+
+    proto_out = os.fdopen(os.dup(1), "wb")
+    os.dup2(2, 1)  # anything the called code prints goes to stderr, not into the answers
+    sys.stdout = sys.stderr
+    proto_in = sys.stdin.buffer
+    requests: queue.Queue = queue.Queue()
+
+    def take():  # requests are read as they come: the caller never waits on a full pipe
+        while True:
+            try:
+                requests.put(_read_bytes(proto_in))
+            except (OSError, EOFError):
+                requests.put(None)
+                return
+
+    threading.Thread(target=take, daemon=True).start()
+    if warm:
+        import importlib
+
+        importlib.import_module(warm)
+    while (req := requests.get()) is not None:
+        try:
+            fn, args = pickle.loads(req)  # a function this process cannot import fails here, answered
+            answer = (True, fn(*args))
+        except Exception as exc:  # noqa: BLE001 - reported to the caller, who does the work itself
+            answer = (False, f"{type(exc).__name__}: {exc}")
+        _write(proto_out, answer)
+    proto_out.close()
+    os._exit(0)  # nothing to tear down that matters: skip the interpreter's exit (0.2 s with matplotlib)

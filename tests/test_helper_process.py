@@ -1,0 +1,51 @@
+"""The demo's helper process: answers in order, large answers and requests without a deadlock, the
+child's printing kept out of the answers, failures reported so that the caller does the work.
+(The called functions are the standard library's and numpy's: the helper imports them by name.)"""
+
+import math
+import operator
+import os
+
+import numpy as np
+import pytest
+
+from arcal.pipeline.helper_process import HelperGone, HelperProcess
+
+
+def _not_importable_in_the_helper():
+    return 1
+
+
+def test_answers_in_order_and_large_payloads():
+    h = HelperProcess()
+    try:
+        noise = h.submit(print, "noise on the helper's stdout")  # must not corrupt the answers
+        calls = [h.submit(operator.neg, i) for i in range(5)]
+        big = h.submit(np.arange, 2_000_000.0)  # a 16 MB answer, drained while the caller keeps submitting
+        req = h.submit(np.sum, np.ones(500_000))  # a 4 MB request while the helper is busy
+        assert noise.result() is None
+        assert [c.result() for c in calls] == [0, -1, -2, -3, -4]
+        np.testing.assert_array_equal(big.result(), np.arange(2_000_000.0))
+        assert req.result() == 500_000
+    finally:
+        h.close()
+
+
+def test_a_failing_call_and_a_dead_helper_raise_helper_gone():
+    h = HelperProcess()
+    try:
+        bad = h.submit(math.sqrt, -1.0)
+        unknown = h.submit(_not_importable_in_the_helper)  # this test module is not on its path
+        ok = h.submit(operator.neg, 7)
+        with pytest.raises(HelperGone, match="ValueError: math domain error"):
+            bad.result()
+        with pytest.raises(HelperGone, match="failed"):
+            unknown.result()
+        assert ok.result() == -7
+        dead = h.submit(os._exit, 3)
+        with pytest.raises(HelperGone, match="gone"):
+            dead.result()
+        with pytest.raises(HelperGone):
+            h.submit(operator.neg, 1).result()
+    finally:
+        h.close()
