@@ -594,7 +594,8 @@ def _gaze_replay(records, quick):
         cpu_filter.append(time.process_time() - c0)
     t = float(np.median(walls))
     records.append(_rec("gaze-replay-1h-1000Hz", "closed-form", t, err, "arcmin vs the GC update path", len(trace), samples=walls,
-                        target_seconds=2.0, meets_target=bool(min(cpus) <= 2.0), cpu_seconds_min=min(cpus),
+                        target_seconds=2.0, meets_target=bool(np.median(cpus) <= 2.0), cpu_seconds_min=min(cpus),
+                        cpu_seconds_median=float(np.median(cpus)), target_judged_on="the median CPU seconds",
                         cpu_seconds_samples=cpus, frames_per_s=len(trace) / t, gc_update_path_seconds=t_gc,
                         filter_noisy_cpu_seconds_min=min(cpu_filter)))
 
