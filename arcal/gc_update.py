@@ -148,7 +148,11 @@ class GCUpdater:
             Vs, Ps = out
             if Vs.shape != (n, 2, 4, 4) or Ps.shape != (n, 2, 4, 4):
                 raise ArcalValueError(f"out arrays must have shape ({n}, 2, 4, 4)")
-        contiguous = Vs.flags.c_contiguous and Ps.flags.c_contiguous and Vs.dtype == Ps.dtype
+        # the compiled kernel takes native float32/float64 arrays it may write; anything else (float16,
+        # longdouble, big-endian, read-only) goes through numpy, which converts or refuses cleanly
+        contiguous = (Vs.flags.c_contiguous and Ps.flags.c_contiguous and Vs.dtype == Ps.dtype
+                      and Vs.dtype in (np.dtype(np.float32), np.dtype(np.float64))
+                      and Vs.flags.writeable and Ps.flags.writeable)
         if engine == "auto":
             engine = "compiled" if n >= COMPILED_MIN_FRAMES else "numpy"
         if engine == "compiled" and contiguous and n:

@@ -143,3 +143,18 @@ def test_bad_gaze_is_refused():
         up.update_batch(np.full((3, 2, 2), np.nan))
     with pytest.raises(ArcalValueError, match="out arrays"):
         up.update_batch(np.zeros((3, 2, 2)), out=(np.zeros((2, 2, 4, 4)), np.zeros((2, 2, 4, 4))))
+
+
+def test_outputs_the_compiled_kernel_cannot_take_go_through_numpy():
+    from arcal.gc_update import COMPILED_MIN_FRAMES
+
+    v, disp = _setup(2)
+    up = GCUpdater(v, disp)
+    g = RNG.uniform(-0.5, 0.5, (COMPILED_MIN_FRAMES, 2, 2))
+    ref = up.update_batch(g, dtype=np.float64, engine="numpy")
+    V16, _ = up.update_batch(g, dtype=np.float16)
+    np.testing.assert_array_equal(V16, ref[0].astype(np.float16))
+    big = (np.zeros(ref[0].shape, ">f8"), np.zeros(ref[1].shape, ">f8"))
+    up.update_batch(g, out=big)
+    np.testing.assert_array_equal(big[0], ref[0])
+    np.testing.assert_array_equal(big[1], ref[1])

@@ -49,3 +49,21 @@ def test_a_failing_call_and_a_dead_helper_raise_helper_gone():
             h.submit(operator.neg, 1).result()
     finally:
         h.close()
+
+
+def test_unpicklable_call_is_refused_and_the_helper_is_reaped():
+    import threading
+    import time
+
+    h = HelperProcess()
+    try:
+        with pytest.raises(HelperGone, match="cannot send"):
+            h.submit(operator.neg, threading.Lock())
+        assert h.submit(operator.neg, 2).result() == -2  # the refusal did not break the helper
+    finally:
+        h.close()
+    for _ in range(100):  # reaped by a thread after close: no zombie is left
+        if h.proc.returncode is not None:
+            break
+        time.sleep(0.05)
+    assert h.proc.returncode == 0

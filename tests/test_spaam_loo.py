@@ -81,3 +81,25 @@ def test_ten_thousand_alignments_validate_in_closed_form():
         # and the jackknife spread of the centre ~ the Gauss-Newton sd
         np.testing.assert_allclose(f.eye_position_sd_jackknife_m, f.eye_position_sd_linear_m, rtol=0.15)
     assert "compared" in reasons
+
+
+def test_one_step_agrees_with_refits_for_gc_eye_nc(monkeypatch):
+    """The bounded fit of C and nc on gaze-held alignments (held 30 deg off): an interior solution,
+    whose Jacobian the closed form uses as the unbounded ones'."""
+    h, u = load_headset("hololens1"), load_user("atypical")
+    d, v = h.true_display(), u.viewer()
+    rng = np.random.default_rng(12)
+    n = 60
+    X = spread_points(v, d, "left", n, [0.5, 0.7, 1.0], rng)
+    ecc = np.radians(rng.choice([-30, 30], size=n))
+    F = np.column_stack([0.6 * np.sin(ecc), np.zeros(n), -0.6 * np.cos(ecc)])
+    al = simulate_alignments(v, d, "left", X, rng, noise_px=2.0, F_m=F)
+    fits = {}
+    for name, limit in (("refits", 10 ** 9), ("one-step", 0)):
+        monkeypatch.setattr(sp, "LOO_REFIT_MAX_N", limit)
+        monkeypatch.setattr(sp, "LOO_REFIT_PER_PARAMETER", 10 ** 9 if limit else 0)
+        fits[name] = sp.fit_gc_eye_nc(al, d.left, "left", u.model)
+        assert fits[name].loo_method == name
+    a, b = fits["refits"], fits["one-step"]
+    assert b.loo_rms_px == pytest.approx(a.loo_rms_px, rel=5e-3)
+    np.testing.assert_allclose(b.eye_position_sd_jackknife_m, a.eye_position_sd_jackknife_m, rtol=0.03)

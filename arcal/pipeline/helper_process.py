@@ -86,10 +86,11 @@ class HelperProcess:
         while True:
             try:
                 answer = _read(self.proc.stdout)
-            except (OSError, EOFError, pickle.UnpicklingError) as exc:
+            except Exception as exc:  # noqa: BLE001 - any failure to read an answer: the helper is given up
                 with self._cv:
-                    self._gone = str(exc)
+                    self._gone = f"{type(exc).__name__}: {exc}"
                     self._cv.notify_all()
+                self._reap(kill=True)
                 return
             with self._cv:
                 self._answers[i] = answer
@@ -99,8 +100,10 @@ class HelperProcess:
     def submit(self, fn, *args) -> _Call:
         try:
             _write(self.proc.stdin, (fn, args))
-        except (OSError, ValueError, pickle.PicklingError) as exc:
+        except (OSError, ValueError) as exc:  # a closed or broken pipe
             raise HelperGone(f"the helper process is gone ({exc})") from None
+        except (TypeError, AttributeError, pickle.PicklingError) as exc:  # what cannot be pickled
+            raise HelperGone(f"cannot send this call to the helper ({type(exc).__name__}: {exc})") from None
         self._sent += 1
         return _Call(self, self._sent - 1)
 
@@ -114,7 +117,7 @@ class HelperProcess:
                     raise HelperGone(f"the helper process is gone ({self._gone})")
                 left = end - time.monotonic()
                 if left <= 0:
-                    self.proc.kill()
+                    self._reap(kill=True)
                     raise HelperGone(f"the helper process did not answer in {timeout_s:g} s (stopped)")
                 self._cv.wait(left)
             ok, value = self._answers.pop(index)
@@ -123,11 +126,23 @@ class HelperProcess:
         return value
 
     def close(self) -> None:
-        """No more calls: the helper exits once it has answered (not waited for)."""
+        """No more calls: the helper exits once it has answered (reaped by a thread, not waited for)."""
         try:
             self.proc.stdin.close()
         except OSError:
             pass
+        self._reap(kill=False)
+
+    def _reap(self, *, kill: bool) -> None:
+        """Collect the helper's exit status in a thread, so that it leaves no zombie; ``kill`` first."""
+        import threading
+
+        if kill:
+            try:
+                self.proc.kill()
+            except OSError:
+                pass
+        threading.Thread(target=self.proc.wait, name="arcal-helper-reaper", daemon=True).start()
 
     def __enter__(self):
         return self
