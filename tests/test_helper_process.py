@@ -67,3 +67,35 @@ def test_unpicklable_call_is_refused_and_the_helper_is_reaped():
             break
         time.sleep(0.05)
     assert h.proc.returncode == 0
+
+
+@pytest.mark.slow
+def test_the_demo_makes_the_same_report_when_its_helper_dies(tmp_path, monkeypatch):
+    """arcal demo with its helper process, and with a helper that dies at once (the demo then makes
+    the calibration-quality section and the plots itself): the same report.json, timings aside."""
+    import json
+
+    import arcal.pipeline.demo as D
+    from arcal.profiles import load_headset, load_user
+
+    def run(out):
+        D.run_demo(out, headset=load_headset("hololens1"), user=load_user("atypical"), quiet=True)
+        text = (out / "report.json").read_text()
+        rep = json.loads(text.replace(str(out.parent / ("." + out.name)), "OUT").replace(str(out), "OUT"))
+        for k in ("timings_s", "provenance"):
+            rep.pop(k)
+        return rep, (out / "plots.png").read_bytes()
+
+    with_helper = run(tmp_path / "a")
+    real = D._quality_pool
+
+    def dying():
+        h = real()
+        h.submit(os._exit, 1)
+        return h
+
+    monkeypatch.setattr(D, "_quality_pool", dying)
+    without = run(tmp_path / "b")
+    assert with_helper[0]["calibration_quality"]["camera"]["n_corners"] > 0
+    assert with_helper[0] == without[0]
+    assert with_helper[1] == without[1]

@@ -398,11 +398,7 @@ def _provenance(folder: Path, quality: dict, extra: dict, command_line, setup: d
     for name, p in quality.get("files", {}).items():
         pp = Path(p)
         if pp.is_file():
-            try:
-                shown = str(pp.resolve().relative_to(Path(folder).resolve()))
-            except ValueError:
-                shown = str(pp)
-            inputs[name] = {"path": shown, "sha256": _sha256(pp)}
+            inputs[name] = {"path": _shown_path(pp, folder), "sha256": _sha256(pp)}
     seen = {v["sha256"] for v in inputs.values()}
     for rec_name in ("calibration", "display"):
         rec = _read_json(Path(quality["files"][rec_name])) if rec_name in quality.get("files", {}) else None
@@ -427,6 +423,13 @@ def _provenance(folder: Path, quality: dict, extra: dict, command_line, setup: d
     argv = command_line if command_line is not None else ["arcal", *sys.argv[1:]]
     return {"arcal_version": tool_version(), "date_utc": _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%d %H:%M:%S UTC"),
             "command_line": shlex.join(str(a) for a in argv), "python": sys.version.split()[0], "inputs": inputs}
+
+
+def _shown_path(p, folder: Path) -> str:
+    try:
+        return str(Path(p).resolve().relative_to(Path(folder).resolve()))
+    except ValueError:
+        return str(p)
 
 
 def _strip_private(d):
@@ -472,6 +475,10 @@ def write_report(folder: Path, ev: Evaluation, *, setup: dict, timings_s: dict, 
     if extra:
         report.update(extra)
     report["calibration_quality"] = _strip_private({k: v for k, v in quality.items() if k != "_cal"})
+    # the files as the reader will find them: inside the report folder relative to it (the folder is
+    # being built under a temporary name), others as given
+    report["calibration_quality"]["files"] = {k: _shown_path(v, folder)
+                                              for k, v in report["calibration_quality"].get("files", {}).items()}
     report["provenance"] = _provenance(folder, quality, extra or {}, command_line, setup)
     (folder / "plots.png").write_bytes(plots)
     zoom = _zoom_scales(ev, depths)
