@@ -87,14 +87,14 @@ def test_the_demo_makes_the_same_report_when_its_helper_dies(tmp_path, monkeypat
         return rep, (out / "plots.png").read_bytes()
 
     with_helper = run(tmp_path / "a")
-    real = D._quality_pool
+    real = D._start_helper
 
     def dying():
         h = real()
         h.submit(os._exit, 1)
         return h
 
-    monkeypatch.setattr(D, "_quality_pool", dying)
+    monkeypatch.setattr(D, "_start_helper", dying)
     without = run(tmp_path / "b")
     assert with_helper[0]["calibration_quality"]["camera"]["n_corners"] > 0
     assert with_helper[0] == without[0]

@@ -53,9 +53,9 @@ def _configs(headset, user, calibration, modes, tracker, ipd_setting_m, seed, tu
 
 def _score_into(folder: Path, *, headset, user, calibration, modes, depths_m, tracker, ipd_setting_m, seed,
                 rendered, timings, extra=None, quiet=False, tuning_noise_arcmin=TUNING_NOISE_ARCMIN, quality=None,
-                pool=None):
+                helper=None):
     """Score every mode at every depth and write the report into ``folder``. ``quality``: a future
-    of the report's calibration-quality section, made meanwhile, and ``pool`` the process making it,
+    of the report's calibration-quality section, made meanwhile, and ``helper`` the process making it,
     which then makes the results plot too (``arcal demo``)."""
     t0 = time.perf_counter()
     configs = _configs(headset, user, calibration, modes, tracker, ipd_setting_m, seed, tuning_noise_arcmin)
@@ -92,15 +92,17 @@ def _score_into(folder: Path, *, headset, user, calibration, modes, depths_m, tr
             timings["calibration_quality_wait"] = time.perf_counter() - t0
             return q
     plots = None
-    if pool is not None:
+    if helper is not None:
         from arcal.pipeline.report import results_plot
 
-        made = _Fallback(_submit(pool, results_plot, ev.records), lambda: results_plot(ev.records))
+        made = _Fallback(_submit(helper, results_plot, ev.records), lambda: results_plot(ev.records))
 
-        def plots():
+        def helper_plots():
             import scipy.stats  # noqa: F401 - the verdict's; loaded while the helper finishes
 
             return made.result()
+
+        plots = helper_plots
     return write_report(folder, ev, setup=setup, timings_s=timings, mode_notes={m: list(c.notes) for m, c in configs.items()},
                         extra=extra, quality=quality, plots=plots)
 
@@ -128,45 +130,35 @@ def _warm_quality_process():
     import arcal.pipeline.report  # noqa: F401
 
 
-def _quality_pool():
+def _start_helper():
     """The helper process (:mod:`arcal.pipeline.helper_process`) for the report's calibration-quality
     section, started now so that its imports overlap this process's work; None where it cannot start."""
     from arcal.pipeline.helper_process import HelperGone, HelperProcess
 
     try:
-        pool = HelperProcess()
-        pool.submit(_warm_quality_process)
-        return pool
+        helper = HelperProcess()
+        helper.submit(_warm_quality_process)
+        return helper
     except HelperGone:
         return None
 
 
-class _Done:
-    """A finished future (the section made in this process)."""
-
-    def __init__(self, value):
-        self.value = value
-
-    def result(self):
-        return self.value
-
-
-def _submit(pool, fn, *args):
-    """``pool.submit(fn, *args)``, or None where the helper is missing or gone."""
+def _submit(helper, fn, *args):
+    """``helper.submit(fn, *args)``, or None where the helper is missing or gone."""
     from arcal.pipeline.helper_process import HelperGone
 
-    if pool is None:
+    if helper is None:
         return None
     try:
-        return pool.submit(fn, *args)
+        return helper.submit(fn, *args)
     except HelperGone:
         return None
 
 
-def _submit_quality(pool, folder: Path):
-    """A future of :func:`_timed_quality` on ``pool``; made here when the pool is missing or broken."""
-    fut = _submit(pool, _timed_quality, folder)
-    return _Fallback(fut, lambda: _timed_quality(folder)) if fut is not None else _Done(_timed_quality(folder))
+def _submit_quality(helper, folder: Path):
+    """A future of :func:`_timed_quality` in ``helper``; made here, when asked for, where the helper
+    is missing or gone."""
+    return _Fallback(_submit(helper, _timed_quality, folder), lambda: _timed_quality(folder))
 
 
 class _Fallback:
@@ -266,7 +258,7 @@ def run_demo(out, *, headset: HeadsetProfile, user: UserProfile, station: str = 
     st = load_station(station)
     timings = {}
     with atomic_output_dir(out, force=force) as tmp:
-        pool = _quality_pool()  # its imports overlap this process's own (pyrender, OpenGL) below
+        helper = _start_helper()  # its imports overlap this process's own (pyrender, OpenGL) below
         t0 = time.perf_counter()
         truth = simulate_station(headset, user, st, tmp / "capture", seed=seed, quiet=quiet)
         timings["station_simulate"] = time.perf_counter() - t0
@@ -279,7 +271,7 @@ def run_demo(out, *, headset: HeadsetProfile, user: UserProfile, station: str = 
         cam = calibrate_station_camera(cap, quiet=quiet)
         (tmp / "station.cameramodel").write_text(cam.cameramodel_text())
         timings["camera_intrinsics"] = time.perf_counter() - t0
-        _submit(pool, _camera_section, tmp / "station.cameramodel")  # made now, remembered there for the report
+        _submit(helper, _camera_section, tmp / "station.cameramodel")  # made now, remembered there for the report
 
         meas, cal, fits, eyes = measure_and_fit(cap, cam.model, tmp, camera_path=tmp / "station.cameramodel",
                                                 timings=timings, quiet=quiet)
@@ -297,15 +289,15 @@ def run_demo(out, *, headset: HeadsetProfile, user: UserProfile, station: str = 
         # The report's calibration-quality section (its plots: 1.5-2.5 s of matplotlib) reads only
         # the calibration outputs written above: a second process, started while the station was
         # simulated, makes it while this one scores. Same report; without a second process, here.
-        quality = _submit_quality(pool, tmp)
+        quality = _submit_quality(helper, tmp)
         try:
             report = _score_into(tmp, headset=headset, user=user, calibration=calibration, modes=DEFAULT_MODES,
                                  depths_m=DEFAULT_DEPTHS_M, tracker=tracker, ipd_setting_m=user.ipd_setting_m,
                                  seed=seed, rendered=True, timings=timings, extra={"station": station_summary},
-                                 quiet=quiet, tuning_noise_arcmin=tuning_noise_arcmin, quality=quality, pool=pool)
+                                 quiet=quiet, tuning_noise_arcmin=tuning_noise_arcmin, quality=quality, helper=helper)
         finally:
-            if pool is not None:  # its process exits once it has answered (nothing is left for it)
-                pool.close()
+            if helper is not None:  # its process exits once it has answered (nothing is left for it)
+                helper.close()
     return report
 
 
