@@ -114,8 +114,10 @@ def _intersect_rays(origins, dirs):
     return np.linalg.solve(A, b)
 
 
-def screen_residuals_jacobian(p, poses, obs, R0, pitch0: float, q0, display_px_by_id, lens: str, intr):
-    """The screen fit's pixel residuals (n,) and their Jacobian (n, 7 [+ 6 per view]) in closed form.
+def screen_residuals_jacobian(p, poses, obs, R0, pitch0: float, q0, display_px_by_id, lens: str, intr, *,
+                              jacobian: bool = True):
+    """The screen fit's pixel residuals (n,) and their Jacobian (n, 7 [+ 6 per view]) in closed form
+    (``jacobian=False``: ``(residuals, None)``, the one residual function of the fit).
 
     ``p``: the screen's centre (3, m), a rotation vector applied before ``R0`` (3) and the log of its
     pitch over ``pitch0`` (1); ``poses``: per view a rotation vector applied before the reported
@@ -140,7 +142,11 @@ def screen_residuals_jacobian(p, poses, obs, R0, pitch0: float, q0, display_px_b
         v = d[:, :1] * R0[:, 0] + d[:, 1:2] * R0[:, 1]  # the corner about c, before the screen's rotation
         Xc = v @ Rw.T  # X - c
         diff = c + Xc - posk
-        qh, dq_dpc, _ = mrcal.project(np.ascontiguousarray(diff @ Rck), lens, intr, get_gradients=True)
+        pc = np.ascontiguousarray(diff @ Rck)  # into the camera frame: R_cam_head = R_head_cam^T
+        if not jacobian:
+            rs.append((mrcal.project(pc, lens, intr) - q).ravel())
+            continue
+        qh, dq_dpc, _ = mrcal.project(pc, lens, intr, get_gradients=True)
         rs.append((qh - q).ravel())
         G = dq_dpc @ Rck.T  # (m, 2, 3): d pixel / d X (pc = Rck^T (X - pos))
         Jk = np.zeros((len(ids), 2, 7 + (0 if poses is None else 6 * nv)))
@@ -153,7 +159,7 @@ def screen_residuals_jacobian(p, poses, obs, R0, pitch0: float, q0, display_px_b
                 Jk[:, :, 7 + 6 * k + j] = np.einsum("mij,mj->mi", dq_dpc, diff @ dRd[j].reshape(3, 3) @ Rc)
             Jk[:, :, 7 + 6 * k + 3:7 + 6 * k + 6] = -G
         blocks.append(Jk.reshape(-1, Jk.shape[2]))
-    return np.concatenate(rs), np.concatenate(blocks)
+    return np.concatenate(rs), (np.concatenate(blocks) if jacobian else None)
 
 
 def fit_screen(eye: str, views, model, display_px_by_id: np.ndarray, size_px, *,
@@ -170,8 +176,6 @@ def fit_screen(eye: str, views, model, display_px_by_id: np.ndarray, size_px, *,
     intrinsics_cov : (n, n) covariance of the model's intrinsics (:func:`calibration.camera.intrinsics_covariance`),
         propagated into the screen's covariance; None leaves that term out
     """
-    import mrcal
-
     if len(views) < 2:
         raise DegenerateError(f"{eye} eye: the display measurement needs at least two camera positions, got {len(views)}")
     positions = np.array([v[3] for v in views])
@@ -214,27 +218,14 @@ def fit_screen(eye: str, views, model, display_px_by_id: np.ndarray, size_px, *,
 
     import cv2
 
-    def rodrigues(w):  # OpenCV's Rodrigues formula: 1-2 us against scipy's Rotation 25 us (issue #14)
-        return cv2.Rodrigues(np.asarray(w, np.float64))[0]
-
     def unpack(p):
-        R = rodrigues(p[3:6]) @ R0
+        R = cv2.Rodrigues(np.asarray(p[3:6], np.float64))[0] @ R0  # OpenCV's: 1-2 us, scipy's Rotation 25 us
         return p[:3], R, pitch0 * math.exp(p[6])
 
-    def pixel_resid(p, poses=None, intr=intr):
-        c, R, pitch = unpack(p)
-        out = []
-        for k, (ids, q, Rc, pos) in enumerate(obs):
-            if poses is not None:  # the view's pose about the reported one: a rotation, a translation
-                Rc = rodrigues(poses[6 * k:6 * k + 3]) @ Rc
-                pos = pos + poses[6 * k + 3:6 * k + 6]
-            d = (display_px_by_id[ids] - q0) * pitch
-            X = c + d[:, :1] * R[:, 0] + d[:, 1:2] * R[:, 1]
-            pc = (X - pos) @ Rc  # into the camera frame: R_cam_head = R_head_cam^T
-            out.append((mrcal.project(pc, lens, intr) - q).ravel())
-        return np.concatenate(out)
-
     px_by_id = np.asarray(display_px_by_id, float)
+
+    def pixel_resid(p, poses=None, intr=intr):
+        return screen_residuals_jacobian(p, poses, obs, R0, pitch0, q0, px_by_id, lens, intr, jacobian=False)[0]
 
     def pixel_resid_jac(p, poses=None):
         return screen_residuals_jacobian(p, poses, obs, R0, pitch0, q0, px_by_id, lens, intr)

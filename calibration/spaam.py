@@ -541,9 +541,10 @@ def _loo_one_step(J, r, centre_cols, predict=None):
 def _loo(al: Alignments, fitter, min_n: int, warns: list, one_step=None, n_params: int = 0):
     """Leave-one-out by unique alignment (``al`` is merged already): refit without alignment i,
     predict it; with :data:`LOO_REFIT_PER_PARAMETER` alignments per parameter or more than
-    :data:`LOO_REFIT_MAX_N`, ``one_step()`` gives the closed form instead (errors, centre shifts: :func:`_loo_one_step`). Returns ``(RMS of the 2-D prediction
-    errors, (n, 3) centres of the n left-out fits (or their shifts), method)``, or ``(None, None,
-    None)`` when there are too few alignments or a refit fails (with a warning)."""
+    :data:`LOO_REFIT_MAX_N`, ``one_step()`` gives the closed form instead (errors, centre shifts:
+    :func:`_loo_one_step`). Returns ``(RMS of the 2-D prediction errors, (n, 3) centres of the n
+    left-out fits (or their shifts), method)``, or ``(None, None, None)`` when there are too few
+    alignments or a refit fails (with a warning)."""
     n = len(al)
     if n - 1 < min_n:
         warns.append(f"too few unique alignments ({n}) for a leave-one-out estimate")

@@ -44,16 +44,10 @@ from targets.charuco import CharucoBoard, DisplayPattern
 
 __all__ = ["simulate_station", "seat_user", "device_ipd_setting_sd_m", "R_HEAD_CAM_FORWARD", "board_poses"]
 
-#: zlib level of the capture's PNGs (lossless at any level): 1 writes a 1280 x 960 view in about 21
+#: zlib level of the capture's PNGs (lossless at any level): 1 writes a 1280 x 960 RGB view in about 21
 #: ms against 31 ms at PIL's default 6 (issue #14; 35 against 50 ms measured on the loaded 2-core machine), for
 #: files about 40 % larger (74 against 52 KiB).
 PNG_COMPRESS_LEVEL = 1
-
-
-#: The station camera is monochrome, as machine-vision calibration cameras usually are: its scenes
-#: are grey (board, display pattern), so the render's red channel is the image (read back alone,
-#: :meth:`rendering.context.Renderer.render_red`), and 8-bit grey PNGs are a third of RGB ones to
-#: warp, write and read (issue #14).
 
 #: Texture resolution of the simulated intrinsics board (pixels per square). At 160 the rendered
 #: board aliases under pyrender's texture filtering and biases the calibrated principal point by
@@ -159,6 +153,9 @@ def simulate_station(headset: HeadsetProfile, user: UserProfile, station: Statio
     display = headset.true_display()
     pattern = DisplayPattern.fit(headset.width_px, headset.height_px, station.pattern_square_px,
                                  station.pattern_marker_fraction)
+    # The station camera is monochrome, as machine-vision calibration cameras usually are: its scenes
+    # are grey (board, display pattern), so the render's red channel is the image (read back alone,
+    # Renderer.render_red), and 8-bit grey PNGs are a third of RGB ones to warp, write and read.
     renderer = get_renderer()
     from simulation.lens import StationLens
 

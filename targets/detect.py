@@ -90,7 +90,7 @@ def _refine(chan: np.ndarray, contour):
     border = np.concatenate([win[0], win[-1], win[:, 0], win[:, -1]])
     level = float(np.median(border))
     wgt = np.clip(level - win, 0.0, None)
-    m = cv2.moments(wgt.astype(np.float64))
+    m = cv2.moments(wgt)
     if m["m00"] <= 0:
         return None
     return np.array([x0 + m["m10"] / m["m00"], y0 + m["m01"] / m["m00"]])

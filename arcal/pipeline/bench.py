@@ -90,17 +90,27 @@ def _gc_update(records, quick):
     v, d = u.viewer(), h.true_display()
     g = GCUpdater(v, d)
     rng = np.random.default_rng(0)
+
+    def reference(Gs):
+        """The screen methods' matrices at N(theta) (float64), (n, 2, 4, 4) each."""
+        rv = np.empty((len(Gs), 2, 4, 4))
+        rp = np.empty_like(rv)
+        for i in range(len(Gs)):
+            for k, e in enumerate(EYES):
+                N = no_parallax_point(v.centers_m[k], Gs[i, k, 0], Gs[i, k, 1], v.models[k], e)
+                rv[i, k], rp[i, k] = d.screen(e).gl_view(N), d.screen(e).gl_projection(N)
+        return rv, rp
+
     G = rng.uniform(-0.6, 0.6, (64, 2, 2))
-    err_s = err_b = 0.0
+    rv, rp = reference(G)
     V, P = g.update_batch(G, dtype=np.float64)
+    err_b = max(float(np.abs(V - rv).max()), float(np.abs(P - rp).max()))
+    err_s = 0.0
     for i in range(len(G)):
         s = g.update(*G[i, 0], *G[i, 1])
-        for k, e in enumerate(EYES):
-            N = no_parallax_point(v.centers_m[k], G[i, k, 0], G[i, k, 1], v.models[k], e)
-            rv, rp = d.screen(e).gl_view(N), d.screen(e).gl_projection(N)
-            err_s = max(err_s, np.abs(GCUpdater.as_matrix(s[2 * k]) - rv).max(),
-                        np.abs(GCUpdater.as_matrix(s[2 * k + 1]) - rp).max())
-            err_b = max(err_b, np.abs(V[i, k] - rv).max(), np.abs(P[i, k] - rp).max())
+        for k in range(2):
+            err_s = max(err_s, np.abs(GCUpdater.as_matrix(s[2 * k]) - rv[i, k]).max(),
+                        np.abs(GCUpdater.as_matrix(s[2 * k + 1]) - rp[i, k]).max())
     n = 500 if quick else 5000
     th = G[0]
     ts = _times(lambda: g.update(th[0, 0], th[0, 1], th[1, 0], th[1, 1]), n)
@@ -111,16 +121,7 @@ def _gc_update(records, quick):
     # on the same path: the float32 output of frames from GB against the screen methods in float64
     out = (np.ones((nb, 2, 4, 4), np.float32), np.ones((nb, 2, 4, 4), np.float32))  # touched: no page faults timed
     idx = np.linspace(0, nb - 1, 256).astype(int)
-    ref_v, ref_p = [], []
-    for i in idx:
-        rv, rp = [], []
-        for k, e in enumerate(EYES):
-            N = no_parallax_point(v.centers_m[k], GB[i, k, 0], GB[i, k, 1], v.models[k], e)
-            rv.append(d.screen(e).gl_view(N))
-            rp.append(d.screen(e).gl_projection(N))
-        ref_v.append(rv)
-        ref_p.append(rp)
-    ref_v, ref_p = np.array(ref_v), np.array(ref_p)
+    ref_v, ref_p = reference(GB[idx])
     scale = max(float(np.abs(ref_v).max()), float(np.abs(ref_p).max()))
     for engine in ("auto", "numpy"):
         ts = _times(lambda: g.update_batch(GB, out=out, engine=engine), 3 if quick else 7, warm=1)
@@ -150,7 +151,7 @@ def _working_memory_mb(fn) -> float:
 
 def _gc_1e7(records, quick, g):
     """1e7 frames of both eyes into given float32 arrays (2.56 GB, touched before: their page faults,
-    4-6 s on this VM for fresh memory, are the allocator's, not the update's). --quick times 1e6 and
+    6.1 s once measured on this VM for fresh memory, are the allocator's, not the update's). --quick times 1e6 and
     states the per-frame rate's projection instead."""
     n = 1_000_000 if quick else 10_000_000
     G = np.random.default_rng(1).uniform(-0.6, 0.6, (n, 2, 2))
@@ -470,7 +471,8 @@ def _sweep_spec(rendered: bool, n_users: int, n_units: int = 1):
                      modes=tuple(SCORE_MODES), depths_m=(0.5, 1.0, 2.0), rendered=rendered, station=load_station())
 
 
-def _sweep_camera(workdir: Path) -> str:
+def _sweep_camera(workdir: Path) -> Path:
+    """The bench's sweeps' station camera (``.cameramodel``), calibrated once per bench run."""
     from arcal.pipeline.sweep import calibrate_sweep_camera
     from arcal.profiles import load_station
 
@@ -478,7 +480,7 @@ def _sweep_camera(workdir: Path) -> str:
     if not p.exists():
         p.parent.mkdir(parents=True, exist_ok=True)
         calibrate_sweep_camera(load_station(), p.parent, seed=0)
-    return p.read_text()
+    return p
 
 
 def sweep_task_seconds(camera_path: str, rendered: bool, k: int) -> dict:
@@ -509,10 +511,10 @@ def _sweep_task(records, quick, workdir: Path):
     import subprocess
     import sys
 
-    _sweep_camera(workdir)
-    cam = workdir / "sweep-camera" / "station.cameramodel"
-    env = {**os.environ, "LP_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1",
-           "MKL_NUM_THREADS": "1", "PYOPENGL_PLATFORM": "egl"}
+    from arcal.pipeline.sweep import worker_environ
+
+    cam = _sweep_camera(workdir)
+    env = {**os.environ, **worker_environ(1)}
     k = 3 if quick else 6
     for rendered in (False, True):
         code = ("import json, sys; from arcal.pipeline.bench import sweep_task_seconds; "
@@ -529,13 +531,14 @@ def _sweep_task(records, quick, workdir: Path):
 
 def _sweep_speedup(records, quick, workdir: Path):
     """Tasks only (submit to last result) of the same analytic sweep on a LocalCluster of 1 and of
-    2 single-threaded workers, started once each and warm, runs alternating 1, 2, 1, 2 ... so that
-    drifts of the machine hit both alike. The speed-up: ratio of the medians."""
+    2 single-threaded workers, started once each and warm: a warm-up pair (1, 2), not counted, then
+    runs alternating 2, 1, 1, 2, 2, 1 ..., so that drifts of the machine hit both alike. The
+    speed-up: the ratio of the medians."""
     from dataclasses import replace
 
     from arcal.pipeline.sweep import DaskEngine, run_sweep
 
-    cam = _sweep_camera(workdir)
+    cam = _sweep_camera(workdir).read_text()
     n_tasks = 4 if quick else 8
     pairs = 1 if quick else 3
     times = {1: [], 2: []}

@@ -37,7 +37,7 @@ from arcal.io import atomic_write_bytes, atomic_write_text, to_jsonable
 from arcal.population import ADULTS, UnitTolerance, UserDistribution, draw_user, ipd_setting_error_m, task_rng
 
 __all__ = ["SweepSpec", "run_task", "run_sweep", "summarise", "sensitivity", "SENSITIVITY_FACTORS",
-           "calibrate_sweep_camera", "RESULT_COLUMNS", "warm_process", "collect", "DaskEngine"]
+           "calibrate_sweep_camera", "RESULT_COLUMNS", "warm_process", "collect", "DaskEngine", "worker_environ"]
 
 #: The columns every results table has (then the drawn and measured parameters).
 RESULT_COLUMNS = ("unit", "user", "mode", "depth_m", "disparity_error_arcmin", "disparity_error_signed_arcmin", "jnd",
@@ -322,6 +322,13 @@ def warm_process() -> None:
     get_renderer()
 
 
+def worker_environ(lp_threads: int = 1) -> dict:
+    """The environment a sweep's worker process starts with: Mesa's llvmpipe with ``lp_threads``
+    threads, EGL, one BLAS/OpenMP thread."""
+    return {"LP_NUM_THREADS": str(lp_threads), "PYOPENGL_PLATFORM": "egl", "OMP_NUM_THREADS": "1",
+            "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+
+
 class DaskEngine:
     """A Dask client: a LocalCluster of ``workers`` single-threaded worker processes (one renderer
     each, reused by its tasks; memory bounded per worker), or an existing ``scheduler``. Usable for
@@ -332,8 +339,7 @@ class DaskEngine:
         from dask.distributed import Client, LocalCluster
 
         t0 = time.perf_counter()
-        env = {"LP_NUM_THREADS": str(lp_threads), "PYOPENGL_PLATFORM": "egl", "OMP_NUM_THREADS": "1",
-               "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+        env = worker_environ(lp_threads)
         self.cluster = None
         if scheduler:
             self.client = Client(scheduler)
