@@ -84,8 +84,7 @@ class GCUpdater:
             e["Bv"], e["Bp"] = B[:, e["idx_v"]], B[:, 16 + e["idx_p"]]
             e["Av"], e["Ap"] = F[0, :16].reshape(4, 4), F[0, 16:].reshape(4, 4)
             e["n0_arr"] = np.asarray(e["n0"])
-            e["B"] = np.zeros((3, 32))  # the kernel's B: exactly zero where an entry does not move
-            e["B"][:, e["idx_v"]], e["B"][:, 16 + e["idx_p"]] = e["Bv"], e["Bp"]
+            e["B"] = B  # the compiled kernel's: all 32 entries (exactly zero where one does not move)
         self._kernel_consts = (np.array([e["n0_arr"] for e in self._eyes]), np.array([e["A"] for e in self._eyes]),
                                np.array([e["B"] for e in self._eyes]))
 
