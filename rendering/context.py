@@ -14,7 +14,9 @@ Two fast paths over pyrender's own (installed on its renderer object, nothing el
 
 - colour-only readback: pyrender reads back and linearises the depth buffer on every frame (37 % of
   a 1904 x 1904 frame, issue #14); :meth:`Renderer.render` reads the colour buffer alone, with the
-  same blit, ``glReadPixels`` and flip as pyrender (the image is the same bytes);
+  same blit as pyrender, as RGBA (the framebuffer's layout: 1.9 ms for 1904 x 1904 into a kept
+  array, against 16 ms for PyOpenGL's RGB read into its own new array), alpha dropped and rows
+  flipped by OpenCV (3 ms): the same bytes as pyrender's image;
 - a framebuffer per size: pyrender deletes and recreates its framebuffers whenever the size changes
   (+30-40 % per frame); here the last few sizes' framebuffers are kept (at most
   :data:`FRAMEBUFFER_CACHE` of them and :data:`FRAMEBUFFER_CACHE_PX` pixels beside the current one,
@@ -87,6 +89,7 @@ class Renderer:
         self._want_depth = True
         self._want_red = False
         self._fb_cache: dict = {}
+        self._readback: np.ndarray | None = None  # the last size's RGBA readback array, reused
         self._install_fast_paths()
 
     def _release_context(self):
@@ -106,6 +109,7 @@ class Renderer:
         inner = getattr(self._r, "_renderer", None)
         if inner is None or not all(hasattr(inner, f) for f in _FB_FIELDS + ("_main_fb_dims",)):
             return  # another pyrender layout: keep its own paths
+        import cv2
         from OpenGL import GL
 
         flags_cls = self._pyrender.RenderFlags
@@ -121,12 +125,15 @@ class Renderer:
             GL.glBindFramebuffer(GL.GL_DRAW_FRAMEBUFFER, inner._main_fb)
             GL.glBlitFramebuffer(0, 0, w, h, 0, 0, w, h, GL.GL_COLOR_BUFFER_BIT, GL.GL_LINEAR)
             GL.glBindFramebuffer(GL.GL_READ_FRAMEBUFFER, inner._main_fb)
+            # RGBA into a kept array: the framebuffer's own layout, a copy (PyOpenGL's own output
+            # array and RGB or RED packing cost 3-7x as much), then OpenCV drops alpha and flips
+            rgba = self._readback
+            if rgba is None or rgba.shape[:2] != (h, w):
+                rgba = self._readback = np.empty((h, w, 4), np.uint8)
+            GL.glReadPixels(0, 0, w, h, GL.GL_RGBA, GL.GL_UNSIGNED_BYTE, rgba)
             if self._want_red:
-                GL.glPixelStorei(GL.GL_PACK_ALIGNMENT, 1)
-                buf = GL.glReadPixels(0, 0, w, h, GL.GL_RED, GL.GL_UNSIGNED_BYTE)
-                return np.flip(np.frombuffer(buf, dtype=np.uint8).reshape((h, w)), axis=0), None
-            buf = GL.glReadPixels(0, 0, w, h, GL.GL_RGB, GL.GL_UNSIGNED_BYTE)
-            return np.flip(np.frombuffer(buf, dtype=np.uint8).reshape((h, w, 3)), axis=0), None
+                return cv2.flip(cv2.extractChannel(rgba, 0), 0), None
+            return cv2.flip(cv2.cvtColor(rgba, cv2.COLOR_RGBA2RGB), 0), None
 
         def delete(fields):
             fb, cb, db, fb_ms, cb_ms, db_ms = fields

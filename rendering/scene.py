@@ -17,24 +17,37 @@ def new_scene(background_rgb=(0.0, 0.0, 0.0)):
     return pyrender.Scene(bg_color=[*background_rgb, 1.0])
 
 
-def textured_quad(image, width_m: float, height_m: float, *, emissive: bool = True):
+def textured_quad(image, width_m: float, height_m: float, *, emissive: bool = True, red_only: bool = False):
     """A pyrender mesh: a ``width_m`` x ``height_m`` rectangle in its own x-y plane, image pixel
     (0, 0) at the origin, image columns along +x and rows along +y (the board-frame convention of
-    :mod:`targets.charuco`), visible from both sides, unlit (rendered with RenderFlags.FLAT)."""
+    :mod:`targets.charuco`), visible from both sides, unlit (rendered with RenderFlags.FLAT).
+
+    ``red_only``: a grey ``image`` (H, W) as a one-channel texture, seen in the red channel alone
+    (green and blue render 0): for scenes read back with
+    :meth:`rendering.context.Renderer.render_red`, whose images are then the same bytes as with
+    the grey image in all three channels, for a third of the texture's upload and mipmaps."""
     import pyrender
 
     img = np.asarray(image)
-    if img.ndim == 2:
-        img = np.repeat(img[..., None], 3, axis=2)
     if img.dtype != np.uint8:
         from arcal.errors import ArcalValueError
 
         raise ArcalValueError("texture must be uint8")
+    if red_only:
+        if img.ndim != 2:
+            from arcal.errors import ArcalValueError
+
+            raise ArcalValueError("a red-only texture must be a grey (H, W) image")
+        channels = "R"
+    else:
+        channels = "RGB"
+        if img.ndim == 2:
+            img = np.repeat(img[..., None], 3, axis=2)
     v = np.array([[0, 0, 0], [width_m, 0, 0], [width_m, height_m, 0], [0, height_m, 0]], float)
     # pyrender samples the image's first row at t = 1 (measured: t = 0 there renders it mirrored)
     uv = np.array([[0, 1], [1, 1], [1, 0], [0, 0]], float)
     faces = np.array([[0, 1, 2], [0, 2, 3]])
-    tex = pyrender.Texture(source=img, source_channels="RGB",
+    tex = pyrender.Texture(source=img, source_channels=channels,
                            sampler=pyrender.Sampler(magFilter=0x2601, minFilter=0x2703))  # LINEAR, LINEAR_MIPMAP_LINEAR
     mat = pyrender.MetallicRoughnessMaterial(baseColorTexture=tex, doubleSided=True, metallicFactor=0.0,
                                              roughnessFactor=1.0)

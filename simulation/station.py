@@ -118,14 +118,14 @@ def seat_user(user: UserProfile, station: StationProfile, seed: int, headset: He
 MAX_RETAKES = 5
 
 
-def _board_found(img, board) -> bool:
+def _board_detection(img, board):
+    """The board's ChArUco detection in ``img`` (:func:`targets.charuco.detect_charuco`), or None."""
     from targets.charuco import NoBoardFound, detect_charuco
 
     try:
-        detect_charuco(img, board)
+        return detect_charuco(img, board)
     except NoBoardFound:
-        return False
-    return True
+        return None
 
 
 def _quad_pose_for_screen(screen) -> np.ndarray:
@@ -139,10 +139,16 @@ def _quad_pose_for_screen(screen) -> np.ndarray:
 
 def simulate_station(headset: HeadsetProfile, user: UserProfile, station: StationProfile, out_dir, *,
                      seed: int = 0, force: bool = False, quiet: bool = False,
-                     png_compress_level: int = PNG_COMPRESS_LEVEL) -> dict:
+                     png_compress_level: int = PNG_COMPRESS_LEVEL, on_intrinsics=None) -> dict:
     """Render and write a full station capture into ``out_dir`` (atomically). Returns the truth.
     ``png_compress_level``: zlib level of the images (lossless at any level; a sweep's tasks, whose
-    captures live for a second in a temporary folder, write 0: no compression)."""
+    captures live for a second in a temporary folder, write 0: no compression).
+
+    ``on_intrinsics(detections, board, size_px)``: called once the intrinsics photos are taken,
+    before the display views, with the ChArUco detection of each written photo (the operator's
+    check that its board is found: the same function on the same pixels as a detection in the
+    written lossless PNG) when every photo has one. ``arcal demo`` has its camera calibrated from
+    them in its helper process while the display views are rendered."""
     from PIL import Image
 
     rng = np.random.default_rng(seed)
@@ -181,9 +187,10 @@ def simulate_station(headset: HeadsetProfile, user: UserProfile, station: Statio
         poses = board_poses(station.intrinsics_images, board, K, (W, H), rng)
         if poses:  # (a sweep's tasks take none: its camera is calibrated once)
             scene = new_scene((0.55, 0.55, 0.55))
-            board_node = scene.add(textured_quad(board.image(BOARD_TEXTURE_PX_PER_SQUARE), *board.size_m))
+            board_node = scene.add(textured_quad(board.image(BOARD_TEXTURE_PX_PER_SQUARE), *board.size_m, red_only=True))
             cam_node = scene.add(cam, pose=pose_gl_from_cv(np.eye(3), np.zeros(3)))
         retakes = 0
+        detections = []
         for i, T in enumerate(poses):
             _progress(f"station: intrinsics image {i + 1}/{len(poses)}", quiet)
             for attempt in range(MAX_RETAKES + 1):
@@ -191,13 +198,17 @@ def simulate_station(headset: HeadsetProfile, user: UserProfile, station: Statio
                 img = lens.distort(renderer.render_red(scene, cam_node, size_px=(Wr, Hr)))
                 # an operator retakes a photo whose board the detector cannot find (a board turned
                 # too far for its markers): the same place, a pose drawn again
-                if _board_found(img, board) or attempt == MAX_RETAKES:
+                det = _board_detection(img, board)
+                if det is not None or attempt == MAX_RETAKES:
                     break
                 retakes += 1
                 T = board_poses(1, board, K, (W, H), rng, start=len(poses) + retakes)[0]
+            detections.append(det)
             name = f"intrinsics/{i:03d}.png"
             Image.fromarray(img).save(tmp / name, compress_level=png_compress_level)
             manifest["intrinsics"].append({"image": name})
+        if on_intrinsics is not None and detections and all(d is not None for d in detections):
+            on_intrinsics(detections, board, (W, H))
         # 2. through the display: the display's light only (a dark station)
         pattern_img = pattern.image(headset.width_px, headset.height_px)
         true_views = []
@@ -206,7 +217,7 @@ def simulate_station(headset: HeadsetProfile, user: UserProfile, station: Statio
         for eye in EYES:
             scr = display.screen(eye)
             dscene = new_scene((0.0, 0.0, 0.0))
-            dscene.add(textured_quad(pattern_img, scr.width_px * scr.pitch_m, scr.height_px * scr.pitch_m),
+            dscene.add(textured_quad(pattern_img, scr.width_px * scr.pitch_m, scr.height_px * scr.pitch_m, red_only=True),
                        pose=_quad_pose_for_screen(scr))
             eye_point = np.array([nominal.screen(eye).center_m[0], 0.0, 0.0])
             for j, offset in enumerate(station.eyebox_positions_m):

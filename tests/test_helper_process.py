@@ -99,3 +99,31 @@ def test_the_demo_makes_the_same_report_when_its_helper_dies(tmp_path, monkeypat
     assert with_helper[0]["calibration_quality"]["camera"]["n_corners"] > 0
     assert with_helper[0] == without[0]
     assert with_helper[1] == without[1]
+
+
+def test_the_camera_calibrated_from_the_stations_detections_is_the_one_from_its_photos(tmp_path):
+    """arcal demo's helper calibrates the station camera from the station's own detections of its
+    intrinsics photos (its retake check), while the display views are rendered; without a helper
+    the corners are detected in the written PNGs. The same detections, the same model file."""
+    from arcal.pipeline.demo import _calibrate_camera_here, _calibrate_camera_into
+    from arcal.profiles import load_headset, load_station, load_user
+    from calibration.capture import load_capture, read_image
+    from simulation.station import simulate_station
+    from targets.charuco import detect_charuco
+
+    seen = []
+    simulate_station(load_headset("hololens1"), load_user("atypical"), load_station("default"), tmp_path / "cap",
+                     seed=5, quiet=True, on_intrinsics=lambda *a: seen.append(a))
+    assert len(seen) == 1
+    dets, board, size_px = seen[0]
+    cap = load_capture(tmp_path / "cap")
+    assert board == cap.intrinsics_board and tuple(size_px) == tuple(cap.camera_size_px)
+    assert len(dets) == len(cap.intrinsics_images) > 10
+    for d, p in zip(dets, cap.intrinsics_images):
+        again = detect_charuco(read_image(p), board)
+        np.testing.assert_array_equal(d.ids, again.ids)
+        np.testing.assert_array_equal(d.corners_px, again.corners_px)
+    a = _calibrate_camera_into(tmp_path / "a.cameramodel", dets, board, size_px)
+    b = _calibrate_camera_here(cap, tmp_path / "b.cameramodel", True)
+    assert a == b and a["rms_px"] < 0.5
+    assert (tmp_path / "a.cameramodel").read_text() == (tmp_path / "b.cameramodel").read_text()

@@ -97,6 +97,20 @@ def test_colour_only_readback_and_kept_framebuffers_give_pyrenders_image(card_vi
     np.testing.assert_array_equal(a2, ref0)
     np.testing.assert_array_equal(b, ref1)
     assert 0 < len(get_renderer()._fb_cache) <= FRAMEBUFFER_CACHE
+    # the red channel read alone (the station's grey scenes) is the same bytes as pyrender's
+    from rendering.cameras import MatrixCamera, gl_projection_from_K
+    from rendering.context import pose_gl_from_cv
+
+    W, H = c0[0].size_px
+    pc = MatrixCamera(gl_projection_from_K(c0[0].K, W, H, znear_m=0.02, zfar_m=50.0), znear_m=0.02, zfar_m=50.0)
+    node = s0.scene.add(pc, pose=pose_gl_from_cv(c0[0].R_head_cam, c0[0].position_m))
+    try:
+        red = get_renderer().render_red(s0.scene, node, (W, H))
+    finally:
+        s0.scene.remove_node(node)
+    assert red.shape == (H, W) and red.flags.c_contiguous
+    np.testing.assert_array_equal(red, ref0[..., 0])
+    assert a.flags.c_contiguous and not np.shares_memory(a, a2)  # fresh arrays, not the kept readback
 
 
 def test_physical_view_reused_across_modes_scores_as_rendered_per_mode(card_views):
@@ -127,3 +141,33 @@ def test_physical_view_reused_across_modes_scores_as_rendered_per_mode(card_view
             np.testing.assert_array_equal(a, b)
         # and the detected physical dots are where the features project (within a small fraction of a px)
         assert np.abs(fresh.phys_px - phys).max() < 0.2
+
+
+def test_red_only_texture_renders_the_grey_textures_red_channel():
+    """A grey texture uploaded as one channel (the station's boards) reads back, red channel alone,
+    as the same bytes as the grey image in all three channels."""
+    from rendering.cameras import MatrixCamera, gl_projection_from_K
+    from rendering.context import get_renderer, pose_gl_from_cv
+    from rendering.scene import new_scene, textured_quad
+    from targets.charuco import CharucoBoard
+
+    board = CharucoBoard(6, 4, 0.03, 0.022, "DICT_5X5_100")
+    img = board.image(90)
+    W, H = 320, 240
+    K = np.array([[300.0, 0, 159.5], [0, 300.0, 119.5], [0, 0, 1]])
+    out = []
+    for red_only in (False, True):
+        scene = new_scene((0.5, 0.5, 0.5))
+        T = np.eye(4)
+        T[:3, :3] = np.array([[0.97, 0.0, 0.26], [0.0, 1.0, 0.0], [-0.26, 0.0, 0.97]])  # turned: minified, filtered
+        T[:3, 3] = [-0.09, -0.06, 0.35]
+        scene.add(textured_quad(img, *board.size_m, red_only=red_only), pose=T)
+        node = scene.add(MatrixCamera(gl_projection_from_K(K, W, H, znear_m=0.01, zfar_m=10.0)),
+                         pose=pose_gl_from_cv(np.eye(3), np.zeros(3)))
+        out.append(get_renderer().render_red(scene, node, (W, H)))
+    assert out[0].std() > 20  # the board is in view
+    np.testing.assert_array_equal(out[0], out[1])
+    from arcal.errors import ArcalValueError
+
+    with pytest.raises(ArcalValueError, match="grey"):
+        textured_quad(np.zeros((4, 4, 3), np.uint8), 0.1, 0.1, red_only=True)

@@ -128,6 +128,9 @@ def _warm_quality_process():
     import mrcal  # noqa: F401
 
     import arcal.pipeline.report  # noqa: F401
+    from arcal.report.plots import warm_up
+
+    warm_up()  # the first figures' font loading and caches, while the station is simulated
 
 
 def _start_helper():
@@ -176,6 +179,24 @@ class _Fallback:
             return self.fut.result()
         except HelperGone:
             return self.here()
+
+
+def _calibrate_camera_into(model_path: Path, detections, board, size_px) -> dict:
+    """The station camera calibrated (mrcal) from the station's ChArUco ``detections`` of its
+    intrinsics photos, written to ``model_path``; returns the RMS residuals the demo reports.
+    ``arcal demo``'s helper process runs this while the station renders its display views."""
+    from calibration.camera import calibrate_camera
+
+    cam = calibrate_camera(detections, board, size_px)
+    Path(model_path).write_text(cam.cameramodel_text())
+    return {"rms_px": cam.rms_px, "opencv_rms_px": cam.opencv["rms_px"]}
+
+
+def _calibrate_camera_here(cap, model_path: Path, quiet: bool) -> dict:
+    """As :func:`_calibrate_camera_into`, the corners detected in the capture's written photos."""
+    cam = calibrate_station_camera(cap, quiet=quiet)
+    Path(model_path).write_text(cam.cameramodel_text())
+    return {"rms_px": cam.rms_px, "opencv_rms_px": cam.opencv["rms_px"]}
 
 
 def calibrate_station_camera(cap, *, quiet: bool = False):
@@ -259,8 +280,19 @@ def run_demo(out, *, headset: HeadsetProfile, user: UserProfile, station: str = 
     timings = {}
     with atomic_output_dir(out, force=force) as tmp:
         helper = _start_helper()  # its imports overlap this process's own (pyrender, OpenGL) below
+        model_path = tmp / "station.cameramodel"
+        calibrating = {}
+
+        def on_intrinsics(detections, board, size_px):
+            # the camera is calibrated in the helper while the display views are rendered here, and
+            # its report section made there next (remembered for the report)
+            calibrating["camera"] = _submit(helper, _calibrate_camera_into, model_path, detections, board, size_px)
+            if calibrating["camera"] is not None:
+                _submit(helper, _camera_section, model_path)
+
         t0 = time.perf_counter()
-        truth = simulate_station(headset, user, st, tmp / "capture", seed=seed, quiet=quiet)
+        truth = simulate_station(headset, user, st, tmp / "capture", seed=seed, quiet=quiet,
+                                 on_intrinsics=on_intrinsics if helper is not None else None)
         timings["station_simulate"] = time.perf_counter() - t0
         from arcal.profiles import user_from_dict
 
@@ -268,12 +300,18 @@ def run_demo(out, *, headset: HeadsetProfile, user: UserProfile, station: str = 
 
         t0 = time.perf_counter()
         cap = load_capture(tmp / "capture")
-        cam = calibrate_station_camera(cap, quiet=quiet)
-        (tmp / "station.cameramodel").write_text(cam.cameramodel_text())
-        timings["camera_intrinsics"] = time.perf_counter() - t0
-        _submit(helper, _camera_section, tmp / "station.cameramodel")  # made now, remembered there for the report
+        # without the helper, or where it failed: the corners detected in the written photos, here
+        # (the same detections: tests/test_demo.py); either way the model used is the written file's
+        made = calibrating.get("camera")
+        cam = _Fallback(made, lambda: _calibrate_camera_here(cap, model_path, quiet)).result()
+        from calibration.camera import load_cameramodel
 
-        meas, cal, fits, eyes = measure_and_fit(cap, cam.model, tmp, camera_path=tmp / "station.cameramodel",
+        camera_model = load_cameramodel(model_path, field="station.cameramodel")
+        timings["camera_intrinsics"] = time.perf_counter() - t0
+        if made is None:
+            _submit(helper, _camera_section, model_path)  # made now, remembered there for the report
+
+        meas, cal, fits, eyes = measure_and_fit(cap, camera_model, tmp, camera_path=model_path,
                                                 timings=timings, quiet=quiet)
         progress_done(quiet=quiet)
 
@@ -281,7 +319,7 @@ def run_demo(out, *, headset: HeadsetProfile, user: UserProfile, station: str = 
         station_summary = {
             "display_distance_m": meas.distance_m, "display_distance_sd_m": meas.distance_sd_m,
             "display_distance_true_m": [truth["display"][e]["distance_m"] for e in EYES],
-            "camera_rms_px": cam.rms_px, "camera_opencv_rms_px": cam.opencv["rms_px"],
+            "camera_rms_px": cam["rms_px"], "camera_opencv_rms_px": cam["opencv_rms_px"],
             "spaam_models": {e: fits[e].model for e in EYES}, "ipd_mm": cal["ipd_mm"], "ipd_true_mm": user.ipd_m * 1e3,
             "rotation_centers_m": [eyes[e]["rotation_center_m"] for e in EYES],
             "rotation_centers_true_m": truth["user"]["rotation_centers_m"],

@@ -49,7 +49,7 @@ def _picture(composites, dots_px, dot_radius_px, size=110) -> bytes:
     tiles = []
     for c, q, r in zip(composites, dots_px, dot_radius_px):
         im = Image.fromarray(c)
-        im.thumbnail((size, size), Image.LANCZOS)
+        im.thumbnail((size, size), Image.LANCZOS, reducing_gap=3.0)  # a box reduction first: 4x faster
         tiles.append(np.asarray(im))
         half = int(max(3 * r, 8))
         x, y = int(round(q[0][0])), int(round(q[0][1]))

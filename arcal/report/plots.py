@@ -11,7 +11,7 @@ import math
 
 import numpy as np
 
-__all__ = ["MODE_COLORS", "results_png", "camera_residuals_png", "camera_uncertainty_png", "display_fit_png",
+__all__ = ["MODE_COLORS", "warm_up", "results_png", "camera_residuals_png", "camera_uncertainty_png", "display_fit_png",
            "spaam_residuals_png", "simulation_check_png"]
 
 MODE_COLORS = {"conventional": "tab:red", "static": "tab:brown", "fine-tuned": "tab:orange",
@@ -35,13 +35,15 @@ def _png(fig) -> bytes:
 
 
 def _plain_log_axis(ax, axis: str = "y") -> None:
-    """Log scale with ticks at 1, 2, 5 x 10^k written as plain numbers (0.05, 0.1, 0.2 ... 20)."""
-    from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter
+    """Log scale with ticks at 1, 2, 5 x 10^k written as plain numbers (0.05, 0.1, 0.2 ... 20), no
+    minor ticks (unlabelled, they were a third of the results plot's time)."""
+    from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter, NullLocator
 
     a = ax.yaxis if axis == "y" else ax.xaxis
     (ax.set_yscale if axis == "y" else ax.set_xscale)("log")
     a.set_major_locator(LogLocator(base=10, subs=(1.0, 2.0, 5.0)))
     a.set_major_formatter(FuncFormatter(lambda v, _: f"{v:.10g}"))
+    a.set_minor_locator(NullLocator())
     a.set_minor_formatter(NullFormatter())
 
 
@@ -239,3 +241,17 @@ def simulation_check_png(rows) -> bytes:
     ax.legend(loc="lower right")
     fig.tight_layout()
     return _png(fig)
+
+
+def warm_up() -> None:
+    """Draw one small figure with text and discard it: a process's first matplotlib figure loads
+    its fonts and fills text caches (0.4-0.5 s of the first one, measured). ``arcal demo``'s helper
+    process does this while it waits for the first calibration file."""
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(2.0, 1.5))
+    ax.plot([0.0, 1.0], [0.0, 1.0], label="warm-up")
+    ax.set_title("warm-up")
+    ax.set_xlabel("x (px)")
+    ax.legend()
+    fig.tight_layout()
+    _png(fig)
