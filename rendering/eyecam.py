@@ -24,6 +24,7 @@ renders and detects it once per fixation, and :func:`render_eye_views` takes it 
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -81,11 +82,10 @@ class CardScene:
         self.T = np.asarray(T_head_card, float)
         self.scene = pyrender.Scene(bg_color=[*background, 1.0])
         self.overlay_scene = pyrender.Scene(bg_color=[0.0, 0.0, 0.0, 1.0])  # the display: no light
-        from rendering.scene import card_meshes
-
-        for mesh, T_part in card_meshes(card):
+        # one set of meshes for both scenes and every pose of this card: pyrender uploads a mesh
+        # (and its face texture, with mipmaps) when a render's scene has it and the last one did not
+        for mesh, T_part in _card_meshes(card):
             self.scene.add(mesh, pose=self.T @ T_part)
-        for mesh, T_part in card_meshes(card):
             self.overlay_scene.add(mesh, pose=self.T @ T_part)
 
     def features_m(self) -> np.ndarray:
@@ -96,6 +96,14 @@ class CardScene:
         w, h = self.card.width_m / 2, self.card.height_m / 2
         c = np.array([[-w, h, 0], [w, h, 0], [-w, -h, 0], [w, -h, 0]])
         return c @ self.T[:3, :3].T + self.T[:3, 3]
+
+
+@functools.lru_cache(maxsize=4)
+def _card_meshes(card: CardTarget):
+    """:func:`rendering.scene.card_meshes` of ``card``, made once (a card is immutable)."""
+    from rendering.scene import card_meshes
+
+    return tuple(card_meshes(card))
 
 
 def display_roi(screen: VirtualScreen, eye_point_m, corners_m, *, margin_px: int = 4):

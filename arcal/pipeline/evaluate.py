@@ -43,18 +43,22 @@ def _png(img) -> bytes:
 
 def _picture(composites, dots_px, dot_radius_px, size=110) -> bytes:
     """Per eye: the eye camera's view, and a zoom on the top-left dot where the displayed dot and the
-    physical one either coincide or show their misalignment."""
-    from PIL import Image
+    physical one either coincide or show their misalignment (OpenCV: area-averaged thumbnail,
+    Lanczos zoom; black beyond the image)."""
+    import cv2
 
     tiles = []
     for c, q, r in zip(composites, dots_px, dot_radius_px):
-        im = Image.fromarray(c)
-        im.thumbnail((size, size), Image.LANCZOS, reducing_gap=3.0)  # a box reduction first: 4x faster
-        tiles.append(np.asarray(im))
+        H, W = c.shape[:2]
+        s = min(size / W, size / H, 1.0)
+        tiles.append(cv2.resize(c, (max(1, round(W * s)), max(1, round(H * s))), interpolation=cv2.INTER_AREA))
         half = int(max(3 * r, 8))
         x, y = int(round(q[0][0])), int(round(q[0][1]))
-        crop = Image.fromarray(c).crop((x - half, y - half, x + half, y + half)).resize((size, size), Image.LANCZOS)
-        tiles.append(np.asarray(crop))
+        crop = np.zeros((2 * half, 2 * half) + c.shape[2:], np.uint8)
+        x0, y0, x1, y1 = max(x - half, 0), max(y - half, 0), min(x + half, W), min(y + half, H)
+        if x1 > x0 and y1 > y0:
+            crop[y0 - (y - half):y1 - (y - half), x0 - (x - half):x1 - (x - half)] = c[y0:y1, x0:x1]
+        tiles.append(cv2.resize(crop, (size, size), interpolation=cv2.INTER_LANCZOS4))
     h = max(t.shape[0] for t in tiles)
     tiles = [np.pad(t, ((0, h - t.shape[0]), (0, 4), (0, 0)), constant_values=255) for t in tiles]
     return _png(np.hstack(tiles))

@@ -457,11 +457,6 @@ def write_report(folder: Path, ev: Evaluation, *, setup: dict, timings_s: dict, 
         rec = {k: v for k, v in r.items() if k not in ("eye_points_m",)}
         rec["eye_points_m"] = np.asarray(r["eye_points_m"]).tolist()
         results.append(rec)
-    # the results plot first: it needs only the scores, while ``quality`` may still be being made
-    if plots is None:
-        plots = results_plot(ev.records, tolerance_jnd=tolerance_jnd, tolerance_arcmin=tolerance_arcmin)
-    elif callable(plots):
-        plots = plots()
     if quality is None:
         quality = calibration_quality(folder, extra or {})
     elif callable(quality):
@@ -480,8 +475,14 @@ def write_report(folder: Path, ev: Evaluation, *, setup: dict, timings_s: dict, 
     report["calibration_quality"]["files"] = {k: _shown_path(v, folder)
                                               for k, v in report["calibration_quality"].get("files", {}).items()}
     report["provenance"] = _provenance(folder, quality, extra or {}, command_line, setup)
-    (folder / "plots.png").write_bytes(plots)
     zoom = _zoom_scales(ev, depths)
+    # the results plot last: a function given for it (arcal demo: its helper process making it) has
+    # had the time of everything above
+    if plots is None:
+        plots = results_plot(ev.records, tolerance_jnd=tolerance_jnd, tolerance_arcmin=tolerance_arcmin)
+    elif callable(plots):
+        plots = plots()
+    (folder / "plots.png").write_bytes(plots)
     report["timings_s"]["report"] = time.perf_counter() - t0
     write_report_json(folder, report)
     (folder / "report.html").write_text(
