@@ -27,6 +27,8 @@ the station capture format through its owner (:mod:`calibration.capture`, alignm
 from __future__ import annotations
 
 import json
+from concurrent.futures import ThreadPoolExecutor
+
 import numpy as np
 from scipy.spatial.transform import Rotation
 
@@ -128,6 +130,22 @@ def _board_detection(img, board):
         return None
 
 
+def _distorted_and_detected(lens, raw, board):
+    """The camera's photo from its pinhole render (``lens``) and the board's detection in it (or None)."""
+    img = lens.distort(raw)
+    return img, _board_detection(img, board)
+
+
+def _save_png(img, path, level: int) -> None:
+    from PIL import Image
+
+    Image.fromarray(img).save(path, compress_level=level)
+
+
+def _distorted_saved(lens, raw, path, level: int) -> None:
+    _save_png(lens.distort(raw), path, level)
+
+
 def _quad_pose_for_screen(screen) -> np.ndarray:
     """Pose (4x4, headset) of a textured quad lying on ``screen``: origin at its top-left outer corner,
     x along the screen's columns, y along its rows."""
@@ -149,8 +167,6 @@ def simulate_station(headset: HeadsetProfile, user: UserProfile, station: Statio
     check that its board is found: the same function on the same pixels as a detection in the
     written lossless PNG) when every photo has one. ``arcal demo`` has its camera calibrated from
     them in its helper process while the display views are rendered."""
-    from PIL import Image
-
     rng = np.random.default_rng(seed)
     user_spaam, user_use = seat_user(user, station, seed, headset)
     W, H = station.camera_width_px, station.camera_height_px
@@ -180,7 +196,8 @@ def simulate_station(headset: HeadsetProfile, user: UserProfile, station: Statio
         "targets": {"intrinsics_board": board.as_dict(), "display_pattern": pattern.as_dict()},
         "intrinsics": [], "display_views": [], "alignments": "alignments.csv",
     }
-    with atomic_output_dir(out_dir, force=force) as tmp:
+    with atomic_output_dir(out_dir, force=force) as tmp, \
+            ThreadPoolExecutor(max_workers=1, thread_name_prefix="arcal-station-io") as io_pool:
         (tmp / "intrinsics").mkdir()
         (tmp / "display").mkdir()
         # 1. intrinsics: board poses in front of the camera (camera frame = world)
@@ -189,24 +206,41 @@ def simulate_station(headset: HeadsetProfile, user: UserProfile, station: Statio
             scene = new_scene((0.55, 0.55, 0.55))
             board_node = scene.add(textured_quad(board.image(BOARD_TEXTURE_PX_PER_SQUARE), *board.size_m, red_only=True))
             cam_node = scene.add(cam, pose=pose_gl_from_cv(np.eye(3), np.zeros(3)))
+        # The renders are made here (one GL context); each photo's lens warp, board check and PNG
+        # write run in one worker thread (OpenCV and zlib release the GIL) while the next renders.
+        # Photos are kept in order and retakes drawn in order: the capture is the same bytes.
         retakes = 0
-        detections = []
-        for i, T in enumerate(poses):
-            _progress(f"station: intrinsics image {i + 1}/{len(poses)}", quiet)
-            for attempt in range(MAX_RETAKES + 1):
-                scene.set_pose(board_node, T)
-                img = lens.distort(renderer.render_red(scene, cam_node, size_px=(Wr, Hr)))
-                # an operator retakes a photo whose board the detector cannot find (a board turned
-                # too far for its markers): the same place, a pose drawn again
-                det = _board_detection(img, board)
-                if det is not None or attempt == MAX_RETAKES:
+        detections, writes = [], []
+
+        def photo(T):  # the board at pose T, rendered; distorted and checked in the worker
+            scene.set_pose(board_node, T)
+            return io_pool.submit(_distorted_and_detected, lens, renderer.render_red(scene, cam_node, size_px=(Wr, Hr)),
+                                  board)
+
+        def keep(i, taken):
+            nonlocal retakes
+            img, det = taken.result()
+            # an operator retakes a photo whose board the detector cannot find (a board turned
+            # too far for its markers): the same place, a pose drawn again
+            for _ in range(MAX_RETAKES):
+                if det is not None:
                     break
                 retakes += 1
-                T = board_poses(1, board, K, (W, H), rng, start=len(poses) + retakes)[0]
+                img, det = photo(board_poses(1, board, K, (W, H), rng, start=len(poses) + retakes)[0]).result()
             detections.append(det)
             name = f"intrinsics/{i:03d}.png"
-            Image.fromarray(img).save(tmp / name, compress_level=png_compress_level)
+            writes.append(io_pool.submit(_save_png, img, tmp / name, png_compress_level))
             manifest["intrinsics"].append({"image": name})
+
+        pending = None
+        for i, T in enumerate(poses):
+            _progress(f"station: intrinsics image {i + 1}/{len(poses)}", quiet)
+            taken = photo(T)  # rendered while the previous photo is checked
+            if pending is not None:
+                keep(*pending)
+            pending = (i, taken)
+        if pending is not None:
+            keep(*pending)
         if on_intrinsics is not None and detections and all(d is not None for d in detections):
             on_intrinsics(detections, board, (W, H))
         # 2. through the display: the display's light only (a dark station)
@@ -228,10 +262,10 @@ def simulate_station(headset: HeadsetProfile, user: UserProfile, station: Statio
                 roll = rng.uniform(-station.camera_roll_rad, station.camera_roll_rad)
                 R_true = R_HEAD_CAM_FORWARD @ Rotation.from_rotvec([0.0, 0.0, roll]).as_matrix()
                 node = dscene.add(cam, pose=pose_gl_from_cv(R_true, pos))
-                img = lens.distort(renderer.render_red(dscene, node, size_px=(Wr, Hr)))
+                raw = renderer.render_red(dscene, node, size_px=(Wr, Hr))
                 dscene.remove_node(node)
                 name = f"display/{eye}_{j:02d}.png"
-                Image.fromarray(img).save(tmp / name, compress_level=png_compress_level)
+                writes.append(io_pool.submit(_distorted_saved, lens, raw, tmp / name, png_compress_level))
                 # ... and the pose the rig reports: off by its stated uncertainty
                 R_rep = R_true @ Rotation.from_rotvec(rng.normal(0.0, station.pose_rotation_sd_rad, 3)).as_matrix()
                 pos_rep = pos + rng.normal(0.0, station.pose_position_sd_m, 3)
@@ -244,6 +278,8 @@ def simulate_station(headset: HeadsetProfile, user: UserProfile, station: Statio
         # 3. SPAAM alignments of the simulated user
         rows = station_alignments(user_spaam, display, station, rng)
         write_alignments_csv(tmp / "alignments.csv", rows)
+        for w in writes:  # every image written (a failed write raises here)
+            w.result()
         write_manifest_json(tmp, manifest)
         viewer = user_spaam.viewer()
         truth = {

@@ -171,3 +171,43 @@ def test_red_only_texture_renders_the_grey_textures_red_channel():
 
     with pytest.raises(ArcalValueError, match="grey"):
         textured_quad(np.zeros((4, 4, 3), np.uint8), 0.1, 0.1, red_only=True)
+
+
+def test_station_photos_checked_in_a_worker_keep_their_order_and_retakes(tmp_path, monkeypatch):
+    """The station's intrinsics photos are warped, checked and written in a worker thread while the
+    next one renders. With the board check failing on photos 3 and 7's first takes, those two are
+    retaken (new poses) and every other photo is the same bytes as without the failures."""
+    import hashlib
+
+    from PIL import Image
+
+    import simulation.station as S
+    from arcal.profiles import load_headset, load_station, load_user
+
+    real = S._board_detection
+
+    def run(out, bad=frozenset()):
+        seen = []
+
+        def check(img, board):
+            h = hashlib.sha1(np.ascontiguousarray(img).tobytes()).hexdigest()
+            seen.append(h)
+            return None if h in bad else real(img, board)
+
+        monkeypatch.setattr(S, "_board_detection", check)
+        got = []
+        S.simulate_station(load_headset("hololens1"), load_user("atypical"), load_station("default"), out, seed=3,
+                           quiet=True, on_intrinsics=lambda d, b, s: got.append(d))
+        imgs = [np.asarray(Image.open(out / "intrinsics" / f"{i:03d}.png")) for i in range(len(got[0]))]
+        return seen, imgs, got[0]
+
+    seen, plain, _ = run(tmp_path / "a")
+    seen_b, imgs, dets = run(tmp_path / "b", frozenset({seen[3], seen[7]}))
+    assert len(seen_b) == len(seen) + 2
+    for i, (a, b) in enumerate(zip(plain, imgs)):
+        assert np.array_equal(a, b) == (i not in (3, 7)), i
+    from targets.charuco import detect_charuco
+
+    board = S.CharucoBoard.from_dict(load_station("default").board)
+    for d, img in zip(dets, imgs):  # the detections handed on are those of the kept photos
+        np.testing.assert_array_equal(d.corners_px, detect_charuco(img, board).corners_px)
