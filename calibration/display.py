@@ -320,6 +320,8 @@ class DisplayMeasurement:
     #: (7, 7) covariance between the left screen's 7 parameters (rows) and the right's (columns):
     #: the shared camera intrinsics' term (zero without it)
     intrinsics_cov: np.ndarray | None = None
+    #: the pattern's detection in each display view, in the capture's order (what was fitted)
+    detections: tuple = ()
 
     @property
     def cross_covariance(self) -> np.ndarray:
@@ -367,13 +369,15 @@ def measure_display(capture, model, *, progress=None, propagate_intrinsics: bool
     board = pattern.board
     by_id = pattern.corner_display_px()
     per_eye = {e: [] for e in EYES}
+    dets = []
     for k, v in enumerate(capture.display_views):
         if progress:
             progress(f"display: view {k + 1}/{len(capture.display_views)}")
         img = read_image(v.image, expect_size_px=capture.camera_size_px)
         det = detect_charuco(img, board, source=str(v.image))
+        dets.append(det)
         per_eye[v.eye].append((det.ids, det.corners_px, v.R_head_cam, v.camera_position_m, v.camera_position_sd_m,
                                v.camera_rotation_sd_rad))
     Sig = intrinsics_covariance(model) if propagate_intrinsics else None
     fits = [fit_screen(e, per_eye[e], model, by_id, capture.display_size_px, intrinsics_cov=Sig) for e in EYES]
-    return DisplayMeasurement(*fits, intrinsics_cov=Sig)
+    return DisplayMeasurement(*fits, intrinsics_cov=Sig, detections=tuple(dets))

@@ -223,6 +223,8 @@ class SpaamFit:
     eye_position_sd_jackknife_m: np.ndarray | None = None  # the spread of the leave-one-out fits
     loo_method: str | None = None  # "refits" or "one-step" (LOO_REFIT_MAX_N)
     residuals_px: np.ndarray = field(default=None, repr=False)
+    #: (n, 2) each unique alignment's leave-one-out prediction error (prediction - observation)
+    loo_errors_px: np.ndarray | None = field(default=None, repr=False)
     # what the gaze-contingent models predict with (None for the full and eye models)
     eye_model: EyeModel | None = field(default=None, repr=False)
     eye: str | None = None
@@ -543,19 +545,19 @@ def _loo(al: Alignments, fitter, min_n: int, warns: list, one_step=None, n_param
     predict it; with :data:`LOO_REFIT_PER_PARAMETER` alignments per parameter or more than
     :data:`LOO_REFIT_MAX_N`, ``one_step()`` gives the closed form instead (errors, centre shifts:
     :func:`_loo_one_step`). Returns ``(RMS of the 2-D prediction errors, (n, 3) centres of the n
-    left-out fits (or their shifts), method)``, or ``(None, None, None)`` when there are too few
-    alignments or a refit fails (with a warning)."""
+    left-out fits (or their shifts), method, (n, 2) errors)``, or ``(None, None, None, None)`` when
+    there are too few alignments or a refit fails (with a warning)."""
     n = len(al)
     if n - 1 < min_n:
         warns.append(f"too few unique alignments ({n}) for a leave-one-out estimate")
-        return None, None, None
+        return None, None, None, None
     if one_step is not None and (n > LOO_REFIT_MAX_N or n >= LOO_REFIT_PER_PARAMETER * n_params):
         try:
             e, cs = one_step()
         except (DegenerateError, np.linalg.LinAlgError) as exc:
             warns.append(f"no leave-one-out estimate: the closed form failed ({exc})")
-            return None, None, None
-        return float(np.sqrt(np.mean(np.sum(e * e, axis=1)))), cs, "one-step"
+            return None, None, None, None
+        return float(np.sqrt(np.mean(np.sum(e * e, axis=1)))), cs, "one-step", np.asarray(e, float)
     errs, centres = [], []
     for i in range(n):
         keep = np.r_[0:i, i + 1:n]
@@ -564,10 +566,10 @@ def _loo(al: Alignments, fitter, min_n: int, warns: list, one_step=None, n_param
             errs.append(_predict(f, al.subset([i]))[0] - al.q_px[i])
         except (DegenerateError, np.linalg.LinAlgError) as exc:
             warns.append(f"no leave-one-out estimate: without alignment {i + 1} the model cannot be fitted ({exc})")
-            return None, None, None
+            return None, None, None, None
         centres.append(f.eye_position_m)
     e = np.array(errs)
-    return float(np.sqrt(np.mean(np.sum(e * e, axis=1)))), np.array(centres), "refits"
+    return float(np.sqrt(np.mean(np.sum(e * e, axis=1)))), np.array(centres), "refits", e
 
 
 def _with_loo(fit: SpaamFit, al: Alignments, fitter, min_n: int, warns: list, one_step=None) -> SpaamFit:
@@ -575,7 +577,7 @@ def _with_loo(fit: SpaamFit, al: Alignments, fitter, min_n: int, warns: list, on
     the Gauss-Newton sd and the jackknife sd of the leave-one-out centres,
     ``sqrt((n - 1) / n * sum (C_i - mean C)^2)``. Near a degeneracy the linearisation at the
     solution is overconfident; the refits are not."""
-    rms, cs, method = _loo(al, fitter, min_n, warns, one_step, fit.n_params)
+    rms, cs, method, errors = _loo(al, fitter, min_n, warns, one_step, fit.n_params)
     sd_lin = fit.eye_position_sd_linear_m
     sd_jk = None
     if cs is not None:
@@ -588,7 +590,7 @@ def _with_loo(fit: SpaamFit, al: Alignments, fitter, min_n: int, warns: list, on
     else:
         sd = np.maximum(sd_lin, sd_jk)
     return replace(fit, loo_rms_px=rms, eye_position_sd_m=sd, eye_position_sd_jackknife_m=sd_jk, warnings=tuple(warns),
-                   loo_method=method)
+                   loo_method=method, loo_errors_px=errors)
 
 
 # -- models given the display ---------------------------------------------------------------------

@@ -88,3 +88,38 @@ def test_score_cli_on_the_demo_calibration(demo, tmp_path, capsys):
     assert (out / "report.html").exists() and (out / "calibration.json").exists()
     rc = main(["score", "--calibration", str(demo / "calibration.json"), "--out", str(out), "--analytic-only"])
     assert rc == 2  # exists: --force needed
+
+
+def test_quality_section_from_what_the_calibration_computed(demo, tmp_path):
+    """The calibration-quality section from the calibration's own detections and fits (what arcal
+    demo hands its helper) against the same section made from the files alone: the display's
+    per-corner residuals identical, SPAAM's residuals the same to 1e-5 px, its leave-one-out errors
+    calibration.json's own; fits of another model or of other alignments are not taken."""
+    from arcal.pipeline.demo import measure_and_fit
+    from arcal.pipeline.report import calibration_quality
+    from calibration.camera import load_cameramodel
+    from calibration.capture import load_capture
+
+    d = tmp_path / "q"
+    d.mkdir()
+    shutil.copytree(demo / "capture", d / "capture")
+    shutil.copy(demo / "station.cameramodel", d / "station.cameramodel")
+    cap = load_capture(d / "capture")
+    meas, cal, fits, _ = measure_and_fit(cap, load_cameramodel(d / "station.cameramodel"), d,
+                                         camera_path=d / "station.cameramodel", quiet=True)
+    known = {"display_detections": meas.detections,
+             "spaam_fits": {e: {"model": f.model, "residuals_px": f.residuals_px, "loo_px": f.loo_errors_px}
+                            for e, f in fits.items()}}
+    files, given = calibration_quality(d, {}), calibration_quality(d, {}, known)
+    for e in ("left", "right"):
+        assert files["display"]["residuals"][e] == given["display"]["residuals"][e]
+        a, b = files["spaam"]["eyes"][e], given["spaam"]["eyes"][e]
+        assert np.abs(a["residuals_px"] - b["residuals_px"]).max() < 1e-5
+        assert b["loo_rms_px"] == pytest.approx(cal["eyes"][e]["loo_rms_px"], rel=1e-12)
+        assert b["loo_rms_px"] == pytest.approx(a["loo_rms_px"], rel=1e-3)  # refits vs the closed form
+    wrong = {"spaam_fits": {e: {**v, "model": "full"} for e, v in known["spaam_fits"].items()},
+             "display_detections": meas.detections[:-1]}
+    other = calibration_quality(d, {}, wrong)
+    for e in ("left", "right"):
+        assert other["spaam"]["eyes"][e]["loo_rms_px"] == files["spaam"]["eyes"][e]["loo_rms_px"]
+        assert other["display"]["residuals"][e] == files["display"]["residuals"][e]

@@ -107,12 +107,13 @@ def _score_into(folder: Path, *, headset, user, calibration, modes, depths_m, tr
                         extra=extra, quality=quality, plots=plots)
 
 
-def _timed_quality(folder: Path):
-    """The report's calibration-quality section of ``folder`` and the seconds it took."""
+def _timed_quality(folder: Path, known: dict | None = None):
+    """The report's calibration-quality section of ``folder`` (``known``: what the calibration
+    computed already, :func:`arcal.pipeline.report.calibration_quality`) and the seconds it took."""
     from arcal.pipeline.report import calibration_quality
 
     t0 = time.perf_counter()
-    q = calibration_quality(folder, {})
+    q = calibration_quality(folder, {}, known)
     return q, time.perf_counter() - t0
 
 
@@ -158,10 +159,10 @@ def _submit(helper, fn, *args):
         return None
 
 
-def _submit_quality(helper, folder: Path):
+def _submit_quality(helper, folder: Path, known: dict | None = None):
     """A future of :func:`_timed_quality` in ``helper``; made here, when asked for, where the helper
     is missing or gone."""
-    return _Fallback(_submit(helper, _timed_quality, folder), lambda: _timed_quality(folder))
+    return _Fallback(_submit(helper, _timed_quality, folder, known), lambda: _timed_quality(folder, known))
 
 
 class _Fallback:
@@ -327,7 +328,12 @@ def run_demo(out, *, headset: HeadsetProfile, user: UserProfile, station: str = 
         # The report's calibration-quality section (its plots: 1.5-2.5 s of matplotlib) reads only
         # the calibration outputs written above: a second process, started while the station was
         # simulated, makes it while this one scores. Same report; without a second process, here.
-        quality = _submit_quality(helper, tmp)
+        # what the calibration computed already: the display views' detections, the SPAAM fits'
+        # residuals and leave-one-out errors (the section would detect and refit them again)
+        known = {"display_detections": meas.detections,
+                 "spaam_fits": {e: {"model": f.model, "residuals_px": f.residuals_px, "loo_px": f.loo_errors_px}
+                                for e, f in fits.items()}}
+        quality = _submit_quality(helper, tmp, known)
         try:
             report = _score_into(tmp, headset=headset, user=user, calibration=calibration, modes=DEFAULT_MODES,
                                  depths_m=DEFAULT_DEPTHS_M, tracker=tracker, ipd_setting_m=user.ipd_setting_m,

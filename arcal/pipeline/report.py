@@ -127,12 +127,14 @@ def _section(notes: list, what: str, fn, *args):
         return None
 
 
-def _display_quality(disp: dict, capture_path: Path | None, camera_path: Path | None, notes: list) -> dict:
+def _display_quality(disp: dict, capture_path: Path | None, camera_path: Path | None, notes: list,
+                     detections=None) -> dict:
     eyes = {e: disp["eyes"][e] for e in EYES if e in disp.get("eyes", {})}
     q = {"eyes": eyes, "distance_m": disp.get("display_distance_m"), "distance_sd_m": disp.get("display_distance_sd_m"),
          "center_separation_mm": disp.get("center_separation_mm"), "_png": P.display_fit_png(eyes)}
     if capture_path is not None and camera_path is not None:
-        res = _section(notes, "the display fit's per-corner residuals", _display_residuals, capture_path, camera_path, disp)
+        res = _section(notes, "the display fit's per-corner residuals", _display_residuals, capture_path, camera_path, disp,
+                       detections)
         if res:
             q["residuals"] = {e: {"n": len(r["residuals_px"]), "rms_px": r["rms_px"]} for e, r in res.items()}
             q["_png_residuals"] = {e: P.camera_residuals_png(
@@ -142,10 +144,12 @@ def _display_quality(disp: dict, capture_path: Path | None, camera_path: Path | 
     return q
 
 
-def _display_residuals(capture_path: Path, camera_path: Path, disp: dict) -> dict:
+def _display_residuals(capture_path: Path, camera_path: Path, disp: dict, detections=None) -> dict:
     """Per eye: each detected pattern corner's residual under the fitted screen (display.json),
     through the calibrated camera at the rig's reported pose: detected minus projected, camera px.
-    The same corners and geometry as the fit (:func:`calibration.display.measure_display`)."""
+    The same corners and geometry as the fit (:func:`calibration.display.measure_display`);
+    ``detections``: the fit's own, one per display view (``arcal demo`` hands them on), else the
+    pattern is detected in the views again."""
     import mrcal
 
     from arcal.calfile import display_from_dict
@@ -158,11 +162,13 @@ def _display_residuals(capture_path: Path, camera_path: Path, disp: dict) -> dic
     display = display_from_dict(disp["eyes"], source="display.json", prefix="eyes.")
     by_id = cap.display_pattern.corner_display_px()
     out = {e: {"points_px": [], "residuals_px": []} for e in EYES}
-    for v in cap.display_views:
+    if detections is not None and len(detections) != len(cap.display_views):
+        detections = None
+    for k, v in enumerate(cap.display_views):
         if not v.has_pose:
             continue
-        det = detect_charuco(read_image(v.image, expect_size_px=cap.camera_size_px), cap.display_pattern.board,
-                             source=str(v.image))
+        det = detections[k] if detections is not None else detect_charuco(
+            read_image(v.image, expect_size_px=cap.camera_size_px), cap.display_pattern.board, source=str(v.image))
         X = display.screen(v.eye).pixel_to_point(by_id[det.ids])
         q = mrcal.project(np.ascontiguousarray((X - v.camera_position_m) @ v.R_head_cam), *model.intrinsics())
         out[v.eye]["points_px"].append(det.corners_px)
@@ -235,9 +241,11 @@ def _camera_quality_of(path: str, sha256: str | None) -> dict | None:
     }
 
 
-def _spaam_quality(cal: dict, al_path: Path | None) -> dict | None:
+def _spaam_quality(cal: dict, al_path: Path | None, fits=None) -> dict | None:
     """Per alignment: the fitted model's residual and its leave-one-out prediction error, refitted
-    from the alignments with the calibration's model (the same code that made the file)."""
+    from the alignments with the calibration's model (the same code that made the file), or taken
+    from ``fits`` (eye -> {model, residuals_px, loo_px}: the calibration's own fits, which
+    ``arcal demo`` hands on) where they are of that model and of every alignment (none merged)."""
     from arcal.calfile import display_from_dict
     from arcal.eye import EyeModel
     from calibration.alignments import read_alignments_csv
@@ -254,10 +262,18 @@ def _spaam_quality(cal: dict, al_path: Path | None) -> dict | None:
         rec = cal["eyes"][e]
         al = sets[e]
         screen = disp.screen(e) if disp is not None else None
-        fit = fit_model(rec["model"], al, screen=screen, eye=e, model=model, loo=False)
-        res = predict_px(fit, al) - al.q_px
-        loo = []
-        for i in range(len(al)):
+        given = (fits or {}).get(e)
+        if (given is not None and given.get("model") == rec["model"] and given.get("residuals_px") is not None
+                and len(given["residuals_px"]) == len(al)
+                and (given.get("loo_px") is None or len(given["loo_px"]) == len(al))):
+            res, loo = np.asarray(given["residuals_px"], float), given.get("loo_px")
+            loo = None if loo is None else list(np.asarray(loo, float))
+            refits = ()
+        else:
+            fit = fit_model(rec["model"], al, screen=screen, eye=e, model=model, loo=False)
+            res = predict_px(fit, al) - al.q_px
+            loo, refits = [], range(len(al))
+        for i in refits:
             keep = np.r_[0:i, i + 1:len(al)]
             try:
                 f = fit_model(rec["model"], al.subset(keep), screen=screen, eye=e, model=model, loo=False)
@@ -367,8 +383,12 @@ def _calibration_uncertainty(cal: dict | None, depths) -> dict:
     return out
 
 
-def calibration_quality(folder: Path, extra: dict) -> dict:
-    """Everything the calibration-quality section shows, read from the calibration outputs."""
+def calibration_quality(folder: Path, extra: dict, known: dict | None = None) -> dict:
+    """Everything the calibration-quality section shows, read from the calibration outputs.
+    ``known``: what the calibration computed already and need not be recomputed (the same
+    numbers): ``display_detections`` (one per display view) and ``spaam_fits`` (see
+    :func:`_spaam_quality`)."""
+    known = known or {}
     notes = []
     loc = _locate(Path(folder), extra or {}, notes)
     (cal_p, cal), (disp_p, disp) = loc["calibration"], loc["display"]
@@ -378,9 +398,11 @@ def calibration_quality(folder: Path, extra: dict) -> dict:
          "notes": notes}
     q["camera"] = _section(notes, "camera residuals and uncertainty", _camera_quality, loc["camera"]) if loc["camera"] else None
     if disp:
-        q["display"] = _section(notes, "the display fit", _display_quality, disp, loc["capture"], loc["camera"], notes)
+        q["display"] = _section(notes, "the display fit", _display_quality, disp, loc["capture"], loc["camera"], notes,
+                                known.get("display_detections"))
     if cal:
-        sp = _section(notes, "SPAAM per-alignment residuals", _spaam_quality, cal, loc["alignments"])
+        sp = _section(notes, "SPAAM per-alignment residuals", _spaam_quality, cal, loc["alignments"],
+                      known.get("spaam_fits"))
         q["spaam"] = {"eyes": sp, "ipd_mm": cal.get("ipd_mm"), "reasons": cal.get("reasons", {}),
                       "_png": P.spaam_residuals_png(sp) if sp else None}
         q["_cal"] = cal

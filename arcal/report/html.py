@@ -268,7 +268,7 @@ def _quality_html(q: dict, report: dict) -> str:
                      + f"<p>IPD {_num(sp.get('ipd_mm'), 4)} mm.</p>"
                      + _fig(sp.get("_png"), "SPAAM per-alignment residuals and leave-one-out errors",
                             "Each alignment's residual under the fitted model, and its leave-one-out error (the model "
-                            "refitted without it predicts it). A single tall pair is a bad alignment; leave-one-out "
+                            "fitted without it predicts it). A single tall pair is a bad alignment; leave-one-out "
                             "well above the fit is over-fitting.")
                      + (f"<details><summary>Model choice</summary><ul>{reasons}</ul></details>" if reasons else ""))
     sim = q.get("simulation")
