@@ -41,7 +41,8 @@ from targets.card import CardTarget
 from targets.detect import detect_dots
 
 __all__ = ["eye_cameras", "look_rotation", "CardScene", "RenderedViews", "render_eye_views", "display_roi",
-           "sub_screen", "PhysicalViews", "physical_views", "box_filter"]
+           "sub_screen", "PhysicalViews", "physical_views", "box_filter", "render_display_images", "finish_eye_views",
+           "detect_physical", "render_display_supersampled"]
 
 
 def look_rotation(direction) -> np.ndarray:
@@ -125,9 +126,10 @@ def sub_screen(screen: VirtualScreen, roi, s: int) -> VirtualScreen:
     return VirtualScreen(centre, screen.R_head_screen, w * s, h * s, screen.pitch_m / s)
 
 
-def render_display_roi(card_scene: CardScene, screen: VirtualScreen, eye_point_m, roi, *, supersample: int = 4):
-    """The display pixels (h, w, 3) uint8 the renderer draws over ``roi``, box-filtered from a
-    ``supersample``-times finer off-axis render from ``eye_point_m`` onto ``screen``."""
+def render_display_supersampled(card_scene: CardScene, screen: VirtualScreen, eye_point_m, roi, *,
+                                supersample: int = 4) -> np.ndarray:
+    """The ``supersample``-times finer off-axis render (h*s, w*s, 3) uint8 from ``eye_point_m``
+    onto the part ``roi`` of ``screen`` (the OpenGL part of :func:`render_display_roi`)."""
     x0, y0, w, h = roi
     s = int(supersample)
     sub = sub_screen(screen, roi, s)
@@ -136,10 +138,16 @@ def render_display_roi(card_scene: CardScene, screen: VirtualScreen, eye_point_m
     cam = MatrixCamera(P, znear_m=0.02, zfar_m=50.0)
     node = card_scene.overlay_scene.add(cam, pose=np.linalg.inv(V))
     try:
-        img = get_renderer().render(card_scene.overlay_scene, node, (w * s, h * s))
+        return get_renderer().render(card_scene.overlay_scene, node, (w * s, h * s))
     finally:
         card_scene.overlay_scene.remove_node(node)
-    return box_filter(img, s)
+
+
+def render_display_roi(card_scene: CardScene, screen: VirtualScreen, eye_point_m, roi, *, supersample: int = 4):
+    """The display pixels (h, w, 3) uint8 the renderer draws over ``roi``, box-filtered from a
+    ``supersample``-times finer off-axis render from ``eye_point_m`` onto ``screen``."""
+    return box_filter(render_display_supersampled(card_scene, screen, eye_point_m, roi, supersample=supersample),
+                      supersample)
 
 
 def box_filter(img, s: int) -> np.ndarray:
@@ -176,17 +184,19 @@ class PhysicalViews:
     px: list | None  # per eye (n, 2) detected, or None without detection
 
 
+def detect_physical(images, *, expected_px=None, detect: bool = True) -> PhysicalViews:
+    """Both eyes' rendered physical views and (``detect``) their dots; ``expected_px`` (2, n, 2):
+    the analytic physical pixels, used only to order the detected dots."""
+    px = [detect_dots(img, expected_px=None if expected_px is None else expected_px[i],
+                      source=f"{e} eye, physical view") for i, (e, img) in enumerate(zip(EYES, images))] if detect else None
+    return PhysicalViews(list(images), px)
+
+
 def physical_views(card_scene: CardScene, cams, *, expected_px=None, detect: bool = True) -> PhysicalViews:
     """Render (and ``detect``) both eyes' physical views once; ``expected_px`` (2, n, 2): the analytic
     physical pixels, used only to order the detected dots."""
-    imgs, px = [], []
-    for i, e in enumerate(EYES):
-        img = render_physical(card_scene, cams[i])
-        imgs.append(img)
-        if detect:
-            ex = None if expected_px is None else expected_px[i]
-            px.append(detect_dots(img, expected_px=ex, source=f"{e} eye, physical view"))
-    return PhysicalViews(imgs, px if detect else None)
+    return detect_physical([render_physical(card_scene, cams[i]) for i in range(len(EYES))], expected_px=expected_px,
+                           detect=detect)
 
 
 @dataclass
@@ -199,27 +209,31 @@ class RenderedViews:
     rois: list
 
 
-def render_eye_views(card_scene: CardScene, config, eye_points_m, cams, true_display, *, expected=None,
-                     supersample: int = 4, transmittance: float = 0.6, detect: bool = True,
-                     physical: PhysicalViews | None = None) -> RenderedViews:
-    """Render, composite and (``detect``) find the dots for both eyes. ``expected`` is the analytic
-    ``(phys_px, overlay_px)`` used only to put detected dots in the features' order. ``physical``:
-    the fixation's physical views (:func:`physical_views`), reused instead of rendered again."""
-    if physical is None or (detect and physical.px is None):
-        physical = physical_views(card_scene, cams, expected_px=None if expected is None else expected[0],
-                                  detect=detect)
+def render_display_images(card_scene: CardScene, config, eye_points_m, *, supersample: int = 4) -> list:
+    """The OpenGL part of :func:`render_eye_views`: per eye ``(roi, supersampled render)``, or
+    ``(None, None)`` where the target is off the display."""
+    out = []
+    for i, e in enumerate(EYES):
+        roi = display_roi(config.display.screen(e), eye_points_m[i], card_scene.corners_m())
+        out.append((roi, None if roi is None else render_display_supersampled(
+            card_scene, config.display.screen(e), eye_points_m[i], roi, supersample=supersample)))
+    return out
+
+
+def finish_eye_views(display_images, physical: PhysicalViews, cams, true_display, *, expected=None,
+                     supersample: int = 4, transmittance: float = 0.6, detect: bool = True) -> RenderedViews:
+    """The rest of :func:`render_eye_views`, no OpenGL (it may run in another thread): box filter,
+    the display pixels into the eye camera, the composite, the dots."""
     phys_imgs, over_imgs, comp, rois = [], [], [], []
     pp, op = [], []
     for i, e in enumerate(EYES):
         cam = cams[i]
         phys = physical.images[i]
-        roi = display_roi(config.display.screen(e), eye_points_m[i], card_scene.corners_m())
+        roi, raw = display_images[i]
         W, H = cam.size_px
         over = np.zeros((H, W, 3), np.uint8)
         if roi is not None:
-            disp = render_display_roi(card_scene, config.display.screen(e), eye_points_m[i], roi,
-                                      supersample=supersample)
-            over = overlay_in_camera(disp, roi, true_display.screen(e), cam)
+            over = overlay_in_camera(box_filter(raw, supersample), roi, true_display.screen(e), cam)
         c = composite(phys, over, transmittance=transmittance)
         phys_imgs.append(phys)
         over_imgs.append(over)
@@ -231,3 +245,17 @@ def render_eye_views(card_scene: CardScene, config, eye_points_m, cams, true_dis
             op.append(detect_dots(over, expected_px=ex_o, source=f"{e} eye, overlay"))
     return RenderedViews(phys_imgs, over_imgs, comp, np.array(pp) if detect else None,
                          np.array(op) if detect else None, rois)
+
+
+def render_eye_views(card_scene, config, eye_points_m, cams, true_display, *, expected=None,
+                     supersample: int = 4, transmittance: float = 0.6, detect: bool = True,
+                     physical: PhysicalViews | None = None) -> RenderedViews:
+    """Render, composite and (``detect``) find the dots for both eyes. ``expected`` is the analytic
+    ``(phys_px, overlay_px)`` used only to put detected dots in the features' order. ``physical``:
+    the fixation's physical views (:func:`physical_views`), reused instead of rendered again."""
+    if physical is None or (detect and physical.px is None):
+        physical = physical_views(card_scene, cams, expected_px=None if expected is None else expected[0],
+                                  detect=detect)
+    return finish_eye_views(render_display_images(card_scene, config, eye_points_m, supersample=supersample),
+                            physical, cams, true_display, expected=expected, supersample=supersample,
+                            transmittance=transmittance, detect=detect)

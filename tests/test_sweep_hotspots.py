@@ -211,3 +211,37 @@ def test_station_photos_checked_in_a_worker_keep_their_order_and_retakes(tmp_pat
     board = S.CharucoBoard.from_dict(load_station("default").board)
     for d, img in zip(dets, imgs):  # the detections handed on are those of the kept photos
         np.testing.assert_array_equal(d.corners_px, detect_charuco(img, board).corners_px)
+
+
+def test_rendered_scoring_in_a_worker_thread_gives_the_serial_rows():
+    """evaluate() renders on its thread and finishes each (mode, depth) in a worker thread, one
+    behind: every rendered row equals render_eye_views + metrics_from_pixels done in order."""
+    from arcal.modes import TrackerSettings, build_render_configs
+    from arcal.pipeline.evaluate import evaluate
+    from arcal.profiles import load_headset, load_user
+    from arcal.scoring import metrics_from_pixels, summarise_metrics
+    from rendering.eyecam import CardScene, eye_cameras, render_eye_views
+    from targets.card import CardTarget
+
+    h, u = load_headset("hololens1"), load_user("atypical")
+    cfgs = build_render_configs(["conventional", "gaze-contingent"], nominal=h.nominal_display(), true_viewer=u.viewer(),
+                                true_display=h.true_display(), ipd_setting_m=u.ipd_setting_m,
+                                tracker=TrackerSettings(0.0))
+    ev = evaluate(cfgs, true_viewer=u.viewer(), true_display=h.true_display(), depths_m=[0.8, 1.6], quiet=True)
+    assert [(r["mode"], r["depth_m"]) for r in ev.records] == [(m, z) for z in (0.8, 1.6) for m in cfgs]
+    assert len(ev.pictures) == 4
+    card = CardTarget()
+    for r in ev.records:
+        T = np.eye(4)
+        T[:3, 3] = [0.0, 0.0, -r["depth_m"]]
+        P = T[:3, 3].copy()
+        _, cams = eye_cameras(u.viewer(), P, h.true_display(), target_radius_m=card.bounding_radius_m(),
+                              px_per_display_px=3.0)
+        from arcal.scoring import analytic_pixels
+
+        scene = CardScene(card, T)
+        phys, _, over, on = analytic_pixels(cfgs[r["mode"]], r["eye_points_m"], cams, h.true_display(), scene.features_m())
+        rv = render_eye_views(scene, cfgs[r["mode"]], r["eye_points_m"], cams, h.true_display(), expected=(phys, over))
+        m = metrics_from_pixels(cams, rv.phys_px, rv.overlay_px, P)
+        found = on.all(axis=0) & np.isfinite(m["disparity_error_signed_arcmin"])
+        assert r["rendered"] == summarise_metrics(m, found)

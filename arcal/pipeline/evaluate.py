@@ -64,6 +64,21 @@ def _picture(composites, dots_px, dot_radius_px, size=110) -> bytes:
     return _png(np.hstack(tiles))
 
 
+def _rendered_scores(display_images, physical, cams, true_display, expected, P, scored, supersample, transmittance,
+                     dot_radius_px):
+    """The rendered scorer's work after the renders (no OpenGL: :func:`evaluate`'s worker thread):
+    returns ``(metrics, picture PNG or None)``; ``physical`` is the fixation's future of
+    :func:`rendering.eyecam.detect_physical`, queued before on the same thread."""
+    from rendering.eyecam import finish_eye_views
+
+    rv = finish_eye_views(display_images, physical.result(), cams, true_display, expected=expected,
+                          supersample=supersample, transmittance=transmittance)
+    m_re = metrics_from_pixels(cams, rv.phys_px, rv.overlay_px, P)
+    found = scored & np.isfinite(m_re["disparity_error_signed_arcmin"])
+    picture = _picture(rv.composite, rv.phys_px, dot_radius_px) if dot_radius_px is not None and found.any() else None
+    return m_re, picture
+
+
 #: The agreement the rendered and analytic scorers must reach (display pixels); rows over it are marked.
 SCORER_AGREEMENT_MAX_PX = 0.1
 SCORER_AGREEMENT_MEAN_PX = 0.02
@@ -117,75 +132,99 @@ def evaluate(configs: dict[str, RenderConfig], *, true_viewer: StereoViewer, tru
     t_render = t_analytic = 0.0
     n_steps = len(depths_m) * len(configs)
     k = 0
-    for depth in depths_m:
-        T = np.eye(4)
-        T[:3, 3] = [target_xy_m[0], target_xy_m[1], -float(depth)]
-        P = T[:3, 3].copy()
-        gaze, cams = eye_cameras(true_viewer, P, true_display, target_radius_m=card.bounding_radius_m(),
-                                 px_per_display_px=px_per_display_px)
-        scene = physical = None
-        if rendered:
-            from rendering.eyecam import CardScene
+    # The rendered scorer: the renders here (one OpenGL context), the rest of each (mode, depth) -
+    # box filter, overlay, composite, dots, metrics, picture - in one worker thread while the next
+    # renders (OpenCV releases the GIL). Finished in order, one behind: the same rows and pictures.
+    pool = behind = None
+    if rendered:
+        from concurrent.futures import ThreadPoolExecutor
 
-            scene = CardScene(card, T)
-            X = scene.features_m()
+        pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="arcal-scoring")
+
+    def finish(rec, an, m_an, scored, fut):
+        m_re, picture = fut.result()
+        found = scored & np.isfinite(m_re["disparity_error_signed_arcmin"])
+        rec["rendered"] = summarise_metrics(m_re, found)
+        rec.update(an)
+        # disagreement of the two scorers: the same feature's misalignment, in display pixels
+        if found.any():
+            diff = np.linalg.norm(m_re["offset_arcmin"] - m_an["offset_arcmin"], axis=-1)[:, found] / arcmin_px
+            rec["scorer_disagreement_px"] = float(diff.max())
+            rec["scorer_disagreement_mean_px"] = float(diff.mean())
+            rec["scorers_agree"] = bool(diff.max() <= SCORER_AGREEMENT_MAX_PX
+                                        and diff.mean() <= SCORER_AGREEMENT_MEAN_PX)
+            if not rec["scorers_agree"]:
+                rec["scorer_note"] = (f"the rendered and analytic scorers differ by up to {diff.max():.2f} display px "
+                                      f"(mean {diff.mean():.3f}), over the {SCORER_AGREEMENT_MAX_PX:g} px (max) / "
+                                      f"{SCORER_AGREEMENT_MEAN_PX:g} px (mean) the report promises: the dots span "
+                                      f"few display pixels here")
         else:
-            X = card.features_m() @ T[:3, :3].T + T[:3, 3]
-        for mode, cfg in configs.items():
-            k += 1
-            progress(f"scoring: {mode} at {depth:g} m ({k}/{n_steps})", quiet=quiet)
-            t0 = time.perf_counter()
-            rng = np.random.default_rng([int(seed), zlib.crc32(mode.encode()), int(round(float(depth) * 1e6))])
-            noisy = cfg.tracker_noise_rad > 0 and cfg.eye_points in ("gaze-contingent", "optical-axis")
-            rows = []
-            for j in range(draws if noisy else 1):
-                Ej = cfg.points_m(gaze, P, rng)
-                phys_j, _, over_j, on_j = analytic_pixels(cfg, Ej, cams, true_display, X)
-                m_j = metrics_from_pixels(cams, phys_j, over_j, P)
-                rows.append(summarise_metrics(m_j, on_j.all(axis=0)))
-                if j == 0:  # the draw the rendered scorer renders
-                    E, phys, over, on, m_an = Ej, phys_j, over_j, on_j, m_j
-            scored = on.all(axis=0)
-            t_analytic += time.perf_counter() - t0
-            rec = {"mode": mode, "depth_m": float(depth), "eye_points_m": E, "notes": list(cfg.notes)}
-            an = _over_draws(rows)
-            rec["analytic"] = an
+            rec["scorer_disagreement_px"] = rec["scorer_disagreement_mean_px"] = None
+            rec["scorers_agree"] = None
+        rec["scorer"] = "rendered"  # the analytic draws, checked against one rendered draw
+        if picture is not None:
+            ev.pictures[(rec["mode"], rec["depth_m"])] = picture
+        ev.records.append(rec)
+
+    try:
+        for depth in depths_m:
+            T = np.eye(4)
+            T[:3, 3] = [target_xy_m[0], target_xy_m[1], -float(depth)]
+            P = T[:3, 3].copy()
+            gaze, cams = eye_cameras(true_viewer, P, true_display, target_radius_m=card.bounding_radius_m(),
+                                     px_per_display_px=px_per_display_px)
+            scene = physical = None
             if rendered:
-                from rendering.eyecam import physical_views, render_eye_views
+                from rendering.eyecam import CardScene
+
+                scene = CardScene(card, T)
+                X = scene.features_m()
+            else:
+                X = card.features_m() @ T[:3, :3].T + T[:3, 3]
+            for mode, cfg in configs.items():
+                k += 1
+                progress(f"scoring: {mode} at {depth:g} m ({k}/{n_steps})", quiet=quiet)
+                t0 = time.perf_counter()
+                rng = np.random.default_rng([int(seed), zlib.crc32(mode.encode()), int(round(float(depth) * 1e6))])
+                noisy = cfg.tracker_noise_rad > 0 and cfg.eye_points in ("gaze-contingent", "optical-axis")
+                rows = []
+                for j in range(draws if noisy else 1):
+                    Ej = cfg.points_m(gaze, P, rng)
+                    phys_j, _, over_j, on_j = analytic_pixels(cfg, Ej, cams, true_display, X)
+                    m_j = metrics_from_pixels(cams, phys_j, over_j, P)
+                    rows.append(summarise_metrics(m_j, on_j.all(axis=0)))
+                    if j == 0:  # the draw the rendered scorer renders
+                        E, phys, over, on, m_an = Ej, phys_j, over_j, on_j, m_j
+                scored = on.all(axis=0)
+                t_analytic += time.perf_counter() - t0
+                rec = {"mode": mode, "depth_m": float(depth), "eye_points_m": E, "notes": list(cfg.notes)}
+                an = _over_draws(rows)
+                rec["analytic"] = an
+                if not rendered:
+                    rec.update(an)
+                    rec["scorer"] = "analytic"
+                    ev.records.append(rec)
+                    continue
+                from rendering.eyecam import detect_physical, render_display_images, render_physical
 
                 t0 = time.perf_counter()
                 if physical is None:  # the physical view depends on the fixation only: once per depth
-                    physical = physical_views(scene, cams, expected_px=phys)
-                rv = render_eye_views(scene, cfg, E, cams, true_display, expected=(phys, over),
-                                      supersample=supersample, transmittance=transmittance, physical=physical)
-                m_re = metrics_from_pixels(cams, rv.phys_px, rv.overlay_px, P)
+                    physical = pool.submit(detect_physical, [render_physical(scene, c) for c in cams], expected_px=phys)
+                disp = render_display_images(scene, cfg, E, supersample=supersample)
+                fut = pool.submit(_rendered_scores, disp, physical, cams, true_display, (phys, over), P, scored,
+                                  supersample, transmittance, [card.dot_radius_m / np.linalg.norm(P - c.position_m)
+                                                               * c.K[0, 0] for c in cams] if pictures else None)
+                if behind is not None:
+                    finish(*behind)
+                behind = (rec, an, m_an, scored, fut)
                 t_render += time.perf_counter() - t0
-                found = scored & np.isfinite(m_re["disparity_error_signed_arcmin"])
-                rec["rendered"] = summarise_metrics(m_re, found)
-                rec.update(an)
-                # disagreement of the two scorers: the same feature's misalignment, in display pixels
-                if found.any():
-                    diff = np.linalg.norm(m_re["offset_arcmin"] - m_an["offset_arcmin"], axis=-1)[:, found] / arcmin_px
-                    rec["scorer_disagreement_px"] = float(diff.max())
-                    rec["scorer_disagreement_mean_px"] = float(diff.mean())
-                    rec["scorers_agree"] = bool(diff.max() <= SCORER_AGREEMENT_MAX_PX
-                                                and diff.mean() <= SCORER_AGREEMENT_MEAN_PX)
-                    if not rec["scorers_agree"]:
-                        rec["scorer_note"] = (f"the rendered and analytic scorers differ by up to {diff.max():.2f} display px "
-                                              f"(mean {diff.mean():.3f}), over the {SCORER_AGREEMENT_MAX_PX:g} px (max) / "
-                                              f"{SCORER_AGREEMENT_MEAN_PX:g} px (mean) the report promises: the dots span "
-                                              f"few display pixels here")
-                else:
-                    rec["scorer_disagreement_px"] = rec["scorer_disagreement_mean_px"] = None
-                    rec["scorers_agree"] = None
-                rec["scorer"] = "rendered"  # the analytic draws, checked against one rendered draw
-                if pictures and found.any():
-                    r_px = [card.dot_radius_m / np.linalg.norm(P - c.position_m) * c.K[0, 0] for c in cams]
-                    ev.pictures[(mode, float(depth))] = _picture(rv.composite, rv.phys_px, r_px)
-            else:
-                rec.update(an)
-                rec["scorer"] = "analytic"
-            ev.records.append(rec)
+        if behind is not None:
+            t0 = time.perf_counter()
+            finish(*behind)
+            t_render += time.perf_counter() - t0
+    finally:
+        if pool is not None:
+            pool.shutdown(wait=True, cancel_futures=True)
     progress_done(quiet=quiet)
     ev.timings_s = {"scoring_analytic": t_analytic, "scoring_rendered": t_render}
     return ev
