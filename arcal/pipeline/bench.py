@@ -443,23 +443,28 @@ def _scoring_and_render(records, quick):
 
 
 def _demo(records, quick, workdir: Path):
-    """``arcal demo`` as a user runs it (a new process: its start-up counted), wall seconds; its
-    stages from the report's ``timings_s``."""
+    """``arcal demo`` as a user runs it (a new process through the ``arcal`` program's entry,
+    :func:`arcal.cli.main.console_main`: start-up and exit counted), wall seconds, 3 runs (1 with
+    ``--quick``); the stages from the report's ``timings_s`` of the median run."""
     import json
     import subprocess
     import sys
 
     out = workdir / "demo"
-    cmd = [sys.executable, "-c", "import sys; from arcal.cli.main import main; sys.exit(main())", "demo", "--out",
-           str(out), "--force"]
-    t0 = time.perf_counter()
-    subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    total = time.perf_counter() - t0
-    rep = json.loads((out / "report.json").read_text())
-    for k, v in rep["timings_s"].items():
+    cmd = [sys.executable, "-c", "import sys; from arcal.cli.main import console_main; sys.exit(console_main())",
+           "demo", "--out", str(out), "--force"]
+    runs = []
+    for _ in range(1 if quick else 3):
+        t0 = time.perf_counter()
+        subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        runs.append((time.perf_counter() - t0, json.loads((out / "report.json").read_text())["timings_s"]))
+    totals = [t for t, _ in runs]
+    stages = sorted(runs, key=lambda r: r[0])[len(runs) // 2][1]
+    for k, v in stages.items():
         records.append(_rec("demo", k, float(v), float("nan"), "-", 1))
-    records.append(_rec("demo", "total", total, float("nan"), "-", 1, target_seconds=6.0,
-                        includes="the arcal process's start-up (python, imports) and every stage"))
+    records.append(_rec("demo", "total", float(np.median(totals)), float("nan"), "-", len(totals), samples=totals,
+                        target_seconds=6.0, includes="the arcal process's start-up (python, imports), every stage "
+                                                     "and its exit"))
 
 
 def _sweep_spec(rendered: bool, n_users: int, n_units: int = 1):
