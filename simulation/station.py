@@ -27,7 +27,6 @@ the station capture format through its owner (:mod:`calibration.capture`, alignm
 from __future__ import annotations
 
 import json
-from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -35,6 +34,7 @@ from scipy.spatial.transform import Rotation
 from arcal.conventions import EYES
 from arcal.io import atomic_output_dir, to_jsonable
 from arcal.progress import progress, progress_done
+from arcal.workers import render_worker
 from arcal.profiles import HeadsetProfile, StationProfile, UserProfile
 from rendering.cameras import MatrixCamera, gl_projection_from_K
 from rendering.context import get_renderer, pose_gl_from_cv
@@ -196,8 +196,7 @@ def simulate_station(headset: HeadsetProfile, user: UserProfile, station: Statio
         "targets": {"intrinsics_board": board.as_dict(), "display_pattern": pattern.as_dict()},
         "intrinsics": [], "display_views": [], "alignments": "alignments.csv",
     }
-    with atomic_output_dir(out_dir, force=force) as tmp, \
-            ThreadPoolExecutor(max_workers=1, thread_name_prefix="arcal-station-io") as io_pool:
+    with atomic_output_dir(out_dir, force=force) as tmp, render_worker("station-io") as io_pool:
         (tmp / "intrinsics").mkdir()
         (tmp / "display").mkdir()
         # 1. intrinsics: board poses in front of the camera (camera frame = world)
@@ -207,7 +206,7 @@ def simulate_station(headset: HeadsetProfile, user: UserProfile, station: Statio
             board_node = scene.add(textured_quad(board.image(BOARD_TEXTURE_PX_PER_SQUARE), *board.size_m, red_only=True))
             cam_node = scene.add(cam, pose=pose_gl_from_cv(np.eye(3), np.zeros(3)))
         # The renders are made here (one GL context); each photo's lens warp, board check and PNG
-        # write run in one worker thread (OpenCV and zlib release the GIL) while the next renders.
+        # write run in one worker thread (arcal.workers) while the next renders.
         # Photos are kept in order and retakes drawn in order: the capture is the same bytes.
         retakes = 0
         detections, writes = [], []

@@ -245,3 +245,24 @@ def test_rendered_scoring_in_a_worker_thread_gives_the_serial_rows():
         m = metrics_from_pixels(cams, rv.phys_px, rv.overlay_px, P)
         found = on.all(axis=0) & np.isfinite(m["disparity_error_signed_arcmin"])
         assert r["rendered"] == summarise_metrics(m, found)
+
+
+def test_render_worker_inline_where_a_sweep_worker_says_so(monkeypatch):
+    """ARCAL_RENDER_WORKER=0 (a sweep's Dask workers) runs the work inline: results and errors as
+    from the thread, no thread started."""
+    import threading
+
+    from arcal.pipeline.sweep import worker_environ
+    from arcal.workers import RENDER_WORKER_ENV, render_worker
+
+    assert worker_environ(1)[RENDER_WORKER_ENV] == "0"
+    for value, threaded in (("0", False), ("1", True)):
+        monkeypatch.setenv(RENDER_WORKER_ENV, value)
+        before = threading.active_count()
+        with render_worker("test") as w:
+            ok = w.submit(sum, [1, 2, 3])
+            bad = w.submit(int, "x")
+            assert ok.result() == 6
+            with pytest.raises(ValueError):
+                bad.result()
+            assert (threading.active_count() > before) == threaded

@@ -134,12 +134,12 @@ def evaluate(configs: dict[str, RenderConfig], *, true_viewer: StereoViewer, tru
     k = 0
     # The rendered scorer: the renders here (one OpenGL context), the rest of each (mode, depth) -
     # box filter, overlay, composite, dots, metrics, picture - in one worker thread while the next
-    # renders (OpenCV releases the GIL). Finished in order, one behind: the same rows and pictures.
+    # renders (arcal.workers). Finished in order, one behind: the same rows and pictures.
     pool = behind = None
     if rendered:
-        from concurrent.futures import ThreadPoolExecutor
+        from arcal.workers import render_worker
 
-        pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="arcal-scoring")
+        pool = render_worker("scoring")
 
     def finish(rec, an, m_an, scored, fut):
         m_re, picture = fut.result()

@@ -26,7 +26,7 @@ import math
 import os
 import tempfile
 import time
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -324,9 +324,12 @@ def warm_process() -> None:
 
 def worker_environ(lp_threads: int = 1) -> dict:
     """The environment a sweep's worker process starts with: Mesa's llvmpipe with ``lp_threads``
-    threads, EGL, one BLAS/OpenMP thread."""
+    threads, EGL, one BLAS/OpenMP thread, no worker thread beside the renders (:mod:`arcal.workers`:
+    the worker processes are the parallelism)."""
+    from arcal.workers import RENDER_WORKER_ENV
+
     return {"LP_NUM_THREADS": str(lp_threads), "PYOPENGL_PLATFORM": "egl", "OMP_NUM_THREADS": "1",
-            "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+            "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", RENDER_WORKER_ENV: "0"}
 
 
 class DaskEngine:
