@@ -19,7 +19,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import brentq
 
 from arcal.conventions import EYES, RAD_TO_ARCMIN
 from arcal.display import Display, VirtualScreen
@@ -170,6 +169,8 @@ def straight_ahead_thresholds(
         i = idx[0]
         if i == 0:
             return float(z[0])
+        from scipy.optimize import brentq  # here, not at import: the command line loads this module for its flags
+
         return float(brentq(lambda zz: float(excess(zz)), z[i - 1], z[i], xtol=1e-13, rtol=1e-13))
 
     screen_D = 0.0 if math.isinf(d) else 1.0 / d

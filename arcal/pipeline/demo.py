@@ -56,13 +56,21 @@ def _score_into(folder: Path, *, headset, user, calibration, modes, depths_m, tr
                 helper=None):
     """Score every mode at every depth and write the report into ``folder``. ``quality``: a future
     of the report's calibration-quality section, made meanwhile, and ``helper`` the process making it,
-    which then makes the results plot too (``arcal demo``)."""
+    which makes the results plot too, from the analytic rows while the rendered scorer runs (the
+    rows' metrics are the analytic scorer's) (``arcal demo``)."""
     t0 = time.perf_counter()
     configs = _configs(headset, user, calibration, modes, tracker, ipd_setting_m, seed, tuning_noise_arcmin)
     timings["render_configs"] = time.perf_counter() - t0
+    made = {}
+
+    def plot_meanwhile(rows):  # the results plot, from the rows' (analytic) metrics, made in the helper
+        from arcal.pipeline.report import results_plot
+
+        made["plot"] = _submit(helper, results_plot, rows)
+
     t0 = time.perf_counter()
     ev = evaluate(configs, true_viewer=user.viewer(), true_display=headset.true_display(), depths_m=depths_m,
-                  seed=seed, rendered=rendered, quiet=quiet)
+                  seed=seed, rendered=rendered, quiet=quiet, on_analytic=plot_meanwhile if helper is not None else None)
     timings["scoring"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     setup = _setup_dict(headset, user, ipd_setting_m, tracker)
@@ -95,14 +103,7 @@ def _score_into(folder: Path, *, headset, user, calibration, modes, depths_m, tr
     if helper is not None:
         from arcal.pipeline.report import results_plot
 
-        made = _Fallback(_submit(helper, results_plot, ev.records), lambda: results_plot(ev.records))
-
-        def helper_plots():
-            import scipy.stats  # noqa: F401 - the verdict's; loaded while the helper finishes
-
-            return made.result()
-
-        plots = helper_plots
+        plots = _Fallback(made.get("plot"), lambda: results_plot(ev.records)).result
     return write_report(folder, ev, setup=setup, timings_s=timings, mode_notes={m: list(c.notes) for m, c in configs.items()},
                         extra=extra, quality=quality, plots=plots)
 

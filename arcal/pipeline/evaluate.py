@@ -108,7 +108,7 @@ def _over_draws(rows: list[dict]) -> dict:
 def evaluate(configs: dict[str, RenderConfig], *, true_viewer: StereoViewer, true_display: Display, depths_m,
              card=None, seed: int = 0, rendered: bool = True, px_per_display_px: float = 3.0,
              supersample: int = 4, transmittance: float = 0.6, target_xy_m=(0.0, 0.0), quiet: bool = False,
-             pictures: bool = True, draws: int = DEFAULT_DRAWS) -> Evaluation:
+             pictures: bool = True, draws: int = DEFAULT_DRAWS, on_analytic=None) -> Evaluation:
     """Score each configuration at each depth on the card target (fixated at its centre).
 
     Each (mode, depth) is scored by the analytic scorer over ``draws`` seeded draws of the eye
@@ -117,7 +117,9 @@ def evaluate(configs: dict[str, RenderConfig], *, true_viewer: StereoViewer, tru
     ``disparity_error_arcmin``. The rendered scorer (``rendered``) renders the first draw once and
     is compared with the analytic scorer on that draw (``scorer_disagreement_px``); its own
     numbers are under ``rendered``. Draws come from a stream per (seed, mode, depth), so a row does
-    not change when other modes or depths are added."""
+    not change when other modes or depths are added. ``on_analytic(rows)``: called once every
+    (mode, depth) is scored analytically, before the renders, with ``{mode, depth_m, metrics...}``
+    per row: the rows' metrics as they will be (``arcal demo`` has its results plot made meanwhile)."""
     from rendering.eyecam import eye_cameras
     from targets.card import CardTarget
 
@@ -166,47 +168,54 @@ def evaluate(configs: dict[str, RenderConfig], *, true_viewer: StereoViewer, tru
             ev.pictures[(rec["mode"], rec["depth_m"])] = picture
         ev.records.append(rec)
 
-    try:
-        for depth in depths_m:
-            T = np.eye(4)
-            T[:3, 3] = [target_xy_m[0], target_xy_m[1], -float(depth)]
-            P = T[:3, 3].copy()
-            gaze, cams = eye_cameras(true_viewer, P, true_display, target_radius_m=card.bounding_radius_m(),
-                                     px_per_display_px=px_per_display_px)
-            scene = physical = None
-            if rendered:
-                from rendering.eyecam import CardScene
-
-                scene = CardScene(card, T)
-                X = scene.features_m()
-            else:
-                X = card.features_m() @ T[:3, :3].T + T[:3, 3]
-            for mode, cfg in configs.items():
+    # 1. the analytic scorer, every (mode, depth): fast, and what the rows' metrics are
+    plan = []  # per depth: (T, P, cams, [(cfg, rec, an, E, phys, over, scored, m_an)])
+    for depth in depths_m:
+        T = np.eye(4)
+        T[:3, 3] = [target_xy_m[0], target_xy_m[1], -float(depth)]
+        P = T[:3, 3].copy()
+        gaze, cams = eye_cameras(true_viewer, P, true_display, target_radius_m=card.bounding_radius_m(),
+                                 px_per_display_px=px_per_display_px)
+        X = card.features_m() @ T[:3, :3].T + T[:3, 3]
+        pairs = []
+        for mode, cfg in configs.items():
+            if not rendered:
                 k += 1
                 progress(f"scoring: {mode} at {depth:g} m ({k}/{n_steps})", quiet=quiet)
-                t0 = time.perf_counter()
-                rng = np.random.default_rng([int(seed), zlib.crc32(mode.encode()), int(round(float(depth) * 1e6))])
-                noisy = cfg.tracker_noise_rad > 0 and cfg.eye_points in ("gaze-contingent", "optical-axis")
-                rows = []
-                for j in range(draws if noisy else 1):
-                    Ej = cfg.points_m(gaze, P, rng)
-                    phys_j, _, over_j, on_j = analytic_pixels(cfg, Ej, cams, true_display, X)
-                    m_j = metrics_from_pixels(cams, phys_j, over_j, P)
-                    rows.append(summarise_metrics(m_j, on_j.all(axis=0)))
-                    if j == 0:  # the draw the rendered scorer renders
-                        E, phys, over, on, m_an = Ej, phys_j, over_j, on_j, m_j
-                scored = on.all(axis=0)
-                t_analytic += time.perf_counter() - t0
-                rec = {"mode": mode, "depth_m": float(depth), "eye_points_m": E, "notes": list(cfg.notes)}
-                an = _over_draws(rows)
-                rec["analytic"] = an
-                if not rendered:
-                    rec.update(an)
-                    rec["scorer"] = "analytic"
-                    ev.records.append(rec)
-                    continue
-                from rendering.eyecam import detect_physical, render_display_images, render_physical
+            t0 = time.perf_counter()
+            rng = np.random.default_rng([int(seed), zlib.crc32(mode.encode()), int(round(float(depth) * 1e6))])
+            noisy = cfg.tracker_noise_rad > 0 and cfg.eye_points in ("gaze-contingent", "optical-axis")
+            rows = []
+            for j in range(draws if noisy else 1):
+                Ej = cfg.points_m(gaze, P, rng)
+                phys_j, _, over_j, on_j = analytic_pixels(cfg, Ej, cams, true_display, X)
+                m_j = metrics_from_pixels(cams, phys_j, over_j, P)
+                rows.append(summarise_metrics(m_j, on_j.all(axis=0)))
+                if j == 0:  # the draw the rendered scorer renders
+                    E, phys, over, on, m_an = Ej, phys_j, over_j, on_j, m_j
+            t_analytic += time.perf_counter() - t0
+            rec = {"mode": mode, "depth_m": float(depth), "eye_points_m": E, "notes": list(cfg.notes)}
+            an = _over_draws(rows)
+            rec["analytic"] = an
+            if not rendered:
+                rec.update(an)
+                rec["scorer"] = "analytic"
+                ev.records.append(rec)
+            pairs.append((cfg, rec, an, E, phys, over, on.all(axis=0), m_an))
+        plan.append((T, P, cams, pairs))
+    if on_analytic is not None:
+        # the rows' metrics are the analytic scorer's (the rendered one checks them): known now
+        on_analytic([{"mode": rec["mode"], "depth_m": rec["depth_m"], **an}
+                     for _, _, _, pairs in plan for _, rec, an, *_ in pairs])
+    # 2. the rendered scorer, one draw of each (mode, depth)
+    try:
+        for T, P, cams, pairs in (plan if rendered else ()):
+            from rendering.eyecam import CardScene, detect_physical, render_display_images, render_physical
 
+            scene, physical = CardScene(card, T), None
+            for cfg, rec, an, E, phys, over, scored, m_an in pairs:
+                k += 1
+                progress(f"scoring: {rec['mode']} at {rec['depth_m']:g} m ({k}/{n_steps})", quiet=quiet)
                 t0 = time.perf_counter()
                 if physical is None:  # the physical view depends on the fixation only: once per depth
                     physical = pool.submit(detect_physical, [render_physical(scene, c) for c in cams], expected_px=phys)
