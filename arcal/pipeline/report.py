@@ -245,43 +245,53 @@ def _spaam_quality(cal: dict, al_path: Path | None, fits=None) -> dict | None:
     """Per alignment: the fitted model's residual and its leave-one-out prediction error, refitted
     from the alignments with the calibration's model (the same code that made the file), or taken
     from ``fits`` (eye -> {model, residuals_px, loo_px}: the calibration's own fits, which
-    ``arcal demo`` hands on) where they are of that model and of every alignment (none merged)."""
-    from arcal.calfile import display_from_dict
-    from arcal.eye import EyeModel
-    from calibration.alignments import read_alignments_csv
-    from calibration.spaam import fit_model, predict_px
-
+    ``arcal demo`` hands on) where they are of that model and of every alignment (none merged, by
+    the file's counts; then neither the alignments nor the fitting code are loaded)."""
     if al_path is None:
         return None
-    sets = read_alignments_csv(al_path)
-    disp = display_from_dict(cal["display"], source="calibration.json", prefix="display.") if cal.get("display") else None
-    em = cal.get("eye_model") or {}
-    model = EyeModel(em.get("nc_mm", 7.29) * 1e-3, *(math.radians(a) for a in em.get("alpha_deg", (5.0, 3.0))))
+    loaded = {}
+
+    def refit_tools():
+        if not loaded:
+            from arcal.calfile import display_from_dict
+            from arcal.eye import EyeModel
+            from calibration.alignments import read_alignments_csv
+
+            em = cal.get("eye_model") or {}
+            loaded.update(sets=read_alignments_csv(al_path), model=EyeModel(
+                em.get("nc_mm", 7.29) * 1e-3, *(math.radians(a) for a in em.get("alpha_deg", (5.0, 3.0)))),
+                disp=display_from_dict(cal["display"], source="calibration.json", prefix="display.")
+                if cal.get("display") else None)
+        return loaded
+
     out = {}
     for e in EYES:
         rec = cal["eyes"][e]
-        al = sets[e]
-        screen = disp.screen(e) if disp is not None else None
         given = (fits or {}).get(e)
+        n_file = rec.get("n_alignments_given")
         if (given is not None and given.get("model") == rec["model"] and given.get("residuals_px") is not None
-                and len(given["residuals_px"]) == len(al)
-                and (given.get("loo_px") is None or len(given["loo_px"]) == len(al))):
-            res, loo = np.asarray(given["residuals_px"], float), given.get("loo_px")
+                and n_file is not None and rec.get("n_alignments") == n_file and len(given["residuals_px"]) == n_file
+                and (given.get("loo_px") is None or len(given["loo_px"]) == n_file)):
+            res, loo, n = np.asarray(given["residuals_px"], float), given.get("loo_px"), int(n_file)
             loo = None if loo is None else list(np.asarray(loo, float))
-            refits = ()
         else:
+            from calibration.spaam import fit_model, predict_px
+
+            t = refit_tools()
+            al, model = t["sets"][e], t["model"]
+            screen = t["disp"].screen(e) if t["disp"] is not None else None
             fit = fit_model(rec["model"], al, screen=screen, eye=e, model=model, loo=False)
             res = predict_px(fit, al) - al.q_px
-            loo, refits = [], range(len(al))
-        for i in refits:
-            keep = np.r_[0:i, i + 1:len(al)]
-            try:
-                f = fit_model(rec["model"], al.subset(keep), screen=screen, eye=e, model=model, loo=False)
-                loo.append(predict_px(f, al.subset([i]))[0] - al.q_px[i])
-            except (ArcalError, np.linalg.LinAlgError):  # a refit that fails: no leave-one-out column
-                loo = None
-                break
-        out[e] = {"model": rec["model"], "n": len(al), "residuals_px": res,
+            loo, n = [], len(al)
+            for i in range(n):
+                keep = np.r_[0:i, i + 1:n]
+                try:
+                    f = fit_model(rec["model"], al.subset(keep), screen=screen, eye=e, model=model, loo=False)
+                    loo.append(predict_px(f, al.subset([i]))[0] - al.q_px[i])
+                except (ArcalError, np.linalg.LinAlgError):  # a refit that fails: no leave-one-out column
+                    loo = None
+                    break
+        out[e] = {"model": rec["model"], "n": n, "residuals_px": res,
                   "rms_px": float(np.sqrt(np.mean(np.sum(res ** 2, axis=1)))),
                   "loo_px": None if loo is None else np.array(loo),
                   "loo_rms_px": None if loo is None else float(np.sqrt(np.mean(np.sum(np.array(loo) ** 2, axis=1)))),
