@@ -37,9 +37,9 @@ from scipy.optimize import least_squares
 
 from arcal.conventions import EYES
 from arcal.display import Display, VirtualScreen
-from arcal.errors import DegenerateError
+from arcal.errors import ArcalValueError, DegenerateError
 
-__all__ = ["ScreenFit", "fit_screen", "DisplayMeasurement", "measure_display", "intrinsics_directions"]
+__all__ = ["ScreenFit", "fit_screen", "DisplayMeasurement", "measure_display", "detect_display_views", "intrinsics_directions"]
 
 
 @dataclass(frozen=True)
@@ -357,25 +357,37 @@ class DisplayMeasurement:
         return out
 
 
-def measure_display(capture, model, *, progress=None, propagate_intrinsics: bool = True) -> DisplayMeasurement:
-    """Detect the pattern in every display view of a capture and fit both screens; the camera's
-    intrinsics uncertainty is propagated where the model carries its calibration
-    (``propagate_intrinsics``)."""
-    from calibration.camera import intrinsics_covariance
+def detect_display_views(capture, *, progress=None) -> tuple:
+    """The display pattern's ChArUco detection in every display view of a capture, in its order
+    (no camera model needed: ``arcal demo`` detects them while its camera is calibrated)."""
     from calibration.capture import read_image
     from targets.charuco import detect_charuco
 
-    pattern = capture.display_pattern
-    board = pattern.board
-    by_id = pattern.corner_display_px()
-    per_eye = {e: [] for e in EYES}
+    board = capture.display_pattern.board
     dets = []
     for k, v in enumerate(capture.display_views):
         if progress:
             progress(f"display: view {k + 1}/{len(capture.display_views)}")
         img = read_image(v.image, expect_size_px=capture.camera_size_px)
-        det = detect_charuco(img, board, source=str(v.image))
-        dets.append(det)
+        dets.append(detect_charuco(img, board, source=str(v.image)))
+    return tuple(dets)
+
+
+def measure_display(capture, model, *, progress=None, propagate_intrinsics: bool = True,
+                    detections=None) -> DisplayMeasurement:
+    """Detect the pattern in every display view of a capture and fit both screens; the camera's
+    intrinsics uncertainty is propagated where the model carries its calibration
+    (``propagate_intrinsics``). ``detections``: :func:`detect_display_views` of this capture, made
+    already."""
+    from calibration.camera import intrinsics_covariance
+
+    pattern = capture.display_pattern
+    by_id = pattern.corner_display_px()
+    dets = tuple(detections) if detections is not None else detect_display_views(capture, progress=progress)
+    if len(dets) != len(capture.display_views):
+        raise ArcalValueError(f"{len(dets)} detections for {len(capture.display_views)} display views")
+    per_eye = {e: [] for e in EYES}
+    for v, det in zip(capture.display_views, dets):
         per_eye[v.eye].append((det.ids, det.corners_px, v.R_head_cam, v.camera_position_m, v.camera_position_sd_m,
                                v.camera_rotation_sd_rad))
     Sig = intrinsics_covariance(model) if propagate_intrinsics else None

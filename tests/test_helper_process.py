@@ -127,3 +127,22 @@ def test_the_camera_calibrated_from_the_stations_detections_is_the_one_from_its_
     b = _calibrate_camera_here(cap, tmp_path / "b.cameramodel", True)
     assert a == b and a["rms_px"] < 0.5
     assert (tmp_path / "a.cameramodel").read_text() == (tmp_path / "b.cameramodel").read_text()
+
+
+def test_requests_waiting_counts_the_calls_behind_the_current_one():
+    """What the demo's warm-up asks before each step: 0 outside a helper; in one, the calls queued
+    behind the running one."""
+    import time
+
+    from arcal.pipeline.helper_process import requests_waiting
+
+    assert requests_waiting() == 0
+    h = HelperProcess()
+    try:
+        h.submit(time.sleep, 0.5)
+        seen = h.submit(requests_waiting)
+        last = h.submit(operator.add, 1, 2)
+        assert seen.result() >= 1 and last.result() == 3
+        assert h.submit(requests_waiting).result() == 0
+    finally:
+        h.close()

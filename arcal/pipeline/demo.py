@@ -62,15 +62,24 @@ def _score_into(folder: Path, *, headset, user, calibration, modes, depths_m, tr
     configs = _configs(headset, user, calibration, modes, tracker, ipd_setting_m, seed, tuning_noise_arcmin)
     timings["render_configs"] = time.perf_counter() - t0
     made = {}
+    import threading
+
+    # the verdict's scipy.stats (0.3 s to import) loaded by a thread while this one renders and waits
+    # on OpenGL; joined before the report. Safe: nothing else imports here meanwhile but PIL's
+    # plugins (the scorer's thread), which share no module with scipy
+    preload = threading.Thread(target=_import_quietly, args=("scipy.stats",), name="arcal-preload", daemon=True)
 
     def plot_meanwhile(rows):  # the results plot, from the rows' (analytic) metrics, made in the helper
         from arcal.pipeline.report import results_plot
 
         made["plot"] = _submit(helper, results_plot, rows)
+        preload.start()
 
     t0 = time.perf_counter()
     ev = evaluate(configs, true_viewer=user.viewer(), true_display=headset.true_display(), depths_m=depths_m,
                   seed=seed, rendered=rendered, quiet=quiet, on_analytic=plot_meanwhile if helper is not None else None)
+    if preload.is_alive():
+        preload.join()
     timings["scoring"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     setup = _setup_dict(headset, user, ipd_setting_m, tracker)
@@ -108,6 +117,16 @@ def _score_into(folder: Path, *, headset, user, calibration, modes, depths_m, tr
                         extra=extra, quality=quality, plots=plots)
 
 
+def _import_quietly(name: str) -> None:
+    """Import ``name`` ahead of its use; a failure is left for the use to report."""
+    import importlib
+
+    try:
+        importlib.import_module(name)
+    except ImportError:
+        pass
+
+
 def _timed_quality(folder: Path, known: dict | None = None):
     """The report's calibration-quality section of ``folder`` (``known``: what the calibration
     computed already, :func:`arcal.pipeline.report.calibration_quality`) and the seconds it took."""
@@ -126,13 +145,27 @@ def _camera_section(path: Path) -> None:
 
 
 def _warm_quality_process():
-    import matplotlib.pyplot  # noqa: F401 - the imports are most of a fresh process's first second
+    """The helper's imports (most of a fresh process's first second) and matplotlib's first-figure
+    costs, while the station is simulated; what the camera calibration needs first, and each later
+    step only while no call waits (the calibration must not wait for a warm cache)."""
+    from arcal.pipeline.helper_process import requests_waiting
+
+    import cv2  # noqa: F401 - what the camera calibration, the first call, needs
     import mrcal  # noqa: F401
 
+    import calibration.camera  # noqa: F401
+
+    if requests_waiting():
+        return
+    import matplotlib.pyplot  # noqa: F401
+
     import arcal.pipeline.report  # noqa: F401
+
+    if requests_waiting():
+        return
     from arcal.report.plots import warm_up
 
-    warm_up()  # the first figures' font loading and caches, while the station is simulated
+    warm_up()  # the first figure's font loading and caches
 
 
 def _start_helper():
@@ -217,10 +250,11 @@ def calibrate_station_camera(cap, *, quiet: bool = False):
 
 
 def measure_and_fit(cap, camera_model, folder: Path, *, camera_path, timings: dict | None = None,
-                    quiet: bool = False):
+                    quiet: bool = False, display_detections=None):
     """Measure the display through the calibrated station camera, then fit SPAAM per eye; writes
     ``folder/display.json`` and ``folder/calibration.json``. Returns ``(measurement, calibration
-    record, fits, eyes)``. ``camera_path`` is the camera model file recorded as an input."""
+    record, fits, eyes)``. ``camera_path`` is the camera model file recorded as an input;
+    ``display_detections``: :func:`calibration.display.detect_display_views` of ``cap``, made already."""
     from arcal.eye import EyeModel
     from calibration.alignments import read_alignments_csv
     from calibration.display import measure_display
@@ -229,7 +263,7 @@ def measure_and_fit(cap, camera_model, folder: Path, *, camera_path, timings: di
     timings = {} if timings is None else timings
     folder = Path(folder)
     t0 = time.perf_counter()
-    meas = measure_display(cap, camera_model, progress=lambda m: progress(m, quiet=quiet))
+    meas = measure_display(cap, camera_model, progress=lambda m: progress(m, quiet=quiet), detections=display_detections)
     disp = display_record(meas.as_dict(), inputs=dict(captures=cap.folder, camera=camera_path))
     write_display(folder / "display.json", disp)
     timings["display_measurement"] = time.perf_counter() - t0
@@ -302,19 +336,26 @@ def run_demo(out, *, headset: HeadsetProfile, user: UserProfile, station: str = 
 
         t0 = time.perf_counter()
         cap = load_capture(tmp / "capture")
-        # without the helper, or where it failed: the corners detected in the written photos, here
-        # (the same detections: tests/test_demo.py); either way the model used is the written file's
         made = calibrating.get("camera")
+        dets = None
+        if made is not None:  # the display views' corners need no camera: found while the helper calibrates it
+            from calibration.display import detect_display_views
+
+            dets = detect_display_views(cap, progress=lambda m: progress(m, quiet=quiet))
+            timings["display_detection"] = time.perf_counter() - t0
+            t0 = time.perf_counter()
+        # without the helper, or where it failed: the corners detected in the written photos, here
+        # (the same detections: tests/test_helper_process.py); either way the model used is the written file's
         cam = _Fallback(made, lambda: _calibrate_camera_here(cap, model_path, quiet)).result()
         from calibration.camera import load_cameramodel
 
         camera_model = load_cameramodel(model_path, field="station.cameramodel")
-        timings["camera_intrinsics"] = time.perf_counter() - t0
+        timings["camera_intrinsics"] = time.perf_counter() - t0  # with the helper: the wait for its model
         if made is None:
             _submit(helper, _camera_section, model_path)  # made now, remembered there for the report
 
         meas, cal, fits, eyes = measure_and_fit(cap, camera_model, tmp, camera_path=model_path,
-                                                timings=timings, quiet=quiet)
+                                                timings=timings, quiet=quiet, display_detections=dets)
         progress_done(quiet=quiet)
 
         calibration = load_calibration(tmp / "calibration.json")

@@ -18,7 +18,7 @@ import sys
 
 from arcal.errors import ArcalError
 
-__all__ = ["HelperProcess", "HelperGone"]
+__all__ = ["HelperProcess", "HelperGone", "requests_waiting"]
 
 _HEADER = struct.Struct("<Q")
 #: How long a caller waits for one answer before it gives the helper up (and does the work itself).
@@ -151,6 +151,15 @@ class HelperProcess:
         self.close()
 
 
+_REQUESTS = None  # the helper's queue of calls not yet begun (in the helper process only)
+
+
+def requests_waiting() -> int:
+    """In the helper process: how many calls wait behind the current one (0 elsewhere). Work that
+    only prepares for later calls (imports, warm caches) stops when a call is waiting."""
+    return 0 if _REQUESTS is None else _REQUESTS.qsize()
+
+
 def _serve(warm: str | None = None) -> None:  # the helper's main loop
     import queue
     import threading
@@ -159,7 +168,9 @@ def _serve(warm: str | None = None) -> None:  # the helper's main loop
     os.dup2(2, 1)  # anything the called code prints goes to stderr, not into the answers
     sys.stdout = sys.stderr
     proto_in = sys.stdin.buffer
+    global _REQUESTS
     requests: queue.Queue = queue.Queue()
+    _REQUESTS = requests
 
     def take():  # requests are read as they come: the caller never waits on a full pipe
         while True:
