@@ -146,3 +146,30 @@ def test_requests_waiting_counts_the_calls_behind_the_current_one():
         assert h.submit(requests_waiting).result() == 0
     finally:
         h.close()
+
+
+def test_a_demo_that_fails_early_stops_its_helper_and_leaves_no_folder(tmp_path, monkeypatch):
+    """A failure before the scoring (here the display views' detection): the helper, which may be
+    writing the camera model into the temporary folder, is stopped and waited for before the
+    folder is removed; nothing is left behind."""
+    import arcal.pipeline.demo as D
+    import calibration.display as CD
+    from arcal.profiles import load_headset, load_user
+
+    started = []
+    real = D._start_helper
+
+    def keep():
+        h = real()
+        started.append(h)
+        return h
+
+    def fail(*a, **k):
+        raise OSError("disk gone")
+
+    monkeypatch.setattr(D, "_start_helper", keep)
+    monkeypatch.setattr(CD, "detect_display_views", fail)
+    with pytest.raises(OSError, match="disk gone"):
+        D.run_demo(tmp_path / "out", headset=load_headset("hololens1"), user=load_user("atypical"), quiet=True)
+    assert started and started[0].proc.poll() is not None  # gone, not still calibrating
+    assert list(tmp_path.iterdir()) == []

@@ -316,74 +316,77 @@ def run_demo(out, *, headset: HeadsetProfile, user: UserProfile, station: str = 
     timings = {}
     with atomic_output_dir(out, force=force) as tmp:
         helper = _start_helper()  # its imports overlap this process's own (pyrender, OpenGL) below
-        model_path = tmp / "station.cameramodel"
-        calibrating = {}
-
-        def on_intrinsics(detections, board, size_px):
-            # the camera is calibrated in the helper while the display views are rendered here, and
-            # its report section made there next (remembered for the report)
-            calibrating["camera"] = _submit(helper, _calibrate_camera_into, model_path, detections, board, size_px)
-            if calibrating["camera"] is not None:
-                _submit(helper, _camera_section, model_path)
-
-        t0 = time.perf_counter()
-        truth = simulate_station(headset, user, st, tmp / "capture", seed=seed, quiet=quiet,
-                                 on_intrinsics=on_intrinsics if helper is not None else None)
-        timings["station_simulate"] = time.perf_counter() - t0
-        from arcal.profiles import user_from_dict
-
-        user = user_from_dict(truth["user_profile"])  # where the user sits at use (seated, the headset slipped)
-
-        t0 = time.perf_counter()
-        cap = load_capture(tmp / "capture")
-        made = calibrating.get("camera")
-        dets = None
-        if made is not None:  # the display views' corners need no camera: found while the helper calibrates it
-            from calibration.display import detect_display_views
-
-            dets = detect_display_views(cap, progress=lambda m: progress(m, quiet=quiet))
-            timings["display_detection"] = time.perf_counter() - t0
-            t0 = time.perf_counter()
-        # without the helper, or where it failed: the corners detected in the written photos, here
-        # (the same detections: tests/test_helper_process.py); either way the model used is the written file's
-        cam = _Fallback(made, lambda: _calibrate_camera_here(cap, model_path, quiet)).result()
-        from calibration.camera import load_cameramodel
-
-        camera_model = load_cameramodel(model_path, field="station.cameramodel")
-        timings["camera_intrinsics"] = time.perf_counter() - t0  # with the helper: the wait for its model
-        if made is None:
-            _submit(helper, _camera_section, model_path)  # made now, remembered there for the report
-
-        meas, cal, fits, eyes = measure_and_fit(cap, camera_model, tmp, camera_path=model_path,
-                                                timings=timings, quiet=quiet, display_detections=dets)
-        progress_done(quiet=quiet)
-
-        calibration = load_calibration(tmp / "calibration.json")
-        station_summary = {
-            "display_distance_m": meas.distance_m, "display_distance_sd_m": meas.distance_sd_m,
-            "display_distance_true_m": [truth["display"][e]["distance_m"] for e in EYES],
-            "camera_rms_px": cam["rms_px"], "camera_opencv_rms_px": cam["opencv_rms_px"],
-            "spaam_models": {e: fits[e].model for e in EYES}, "ipd_mm": cal["ipd_mm"], "ipd_true_mm": user.ipd_m * 1e3,
-            "rotation_centers_m": [eyes[e]["rotation_center_m"] for e in EYES],
-            "rotation_centers_true_m": truth["user"]["rotation_centers_m"],
-        }
-        # The report's calibration-quality section (its plots: 1.5-2.5 s of matplotlib) reads only
-        # the calibration outputs written above: a second process, started while the station was
-        # simulated, makes it while this one scores. Same report; without a second process, here.
-        # what the calibration computed already: the display views' detections, the SPAAM fits'
-        # residuals and leave-one-out errors (the section would detect and refit them again)
-        known = {"display_detections": meas.detections,
-                 "spaam_fits": {e: {"model": f.model, "residuals_px": f.residuals_px, "loo_px": f.loo_errors_px}
-                                for e, f in fits.items()}}
-        quality = _submit_quality(helper, tmp, known)
         try:
+            model_path = tmp / "station.cameramodel"
+            calibrating = {}
+
+            def on_intrinsics(detections, board, size_px):
+                # the camera is calibrated in the helper while the display views are rendered here, and
+                # its report section made there next (remembered for the report)
+                calibrating["camera"] = _submit(helper, _calibrate_camera_into, model_path, detections, board, size_px)
+                if calibrating["camera"] is not None:
+                    _submit(helper, _camera_section, model_path)
+
+            t0 = time.perf_counter()
+            truth = simulate_station(headset, user, st, tmp / "capture", seed=seed, quiet=quiet,
+                                     on_intrinsics=on_intrinsics if helper is not None else None)
+            timings["station_simulate"] = time.perf_counter() - t0
+            from arcal.profiles import user_from_dict
+
+            user = user_from_dict(truth["user_profile"])  # where the user sits at use (seated, the headset slipped)
+
+            t0 = time.perf_counter()
+            cap = load_capture(tmp / "capture")
+            made = calibrating.get("camera")
+            dets = None
+            if made is not None:  # the display views' corners need no camera: found while the helper calibrates it
+                from calibration.display import detect_display_views
+
+                dets = detect_display_views(cap, progress=lambda m: progress(m, quiet=quiet))
+                timings["display_detection"] = time.perf_counter() - t0
+                t0 = time.perf_counter()
+            # without the helper, or where it failed: the corners detected in the written photos, here
+            # (the same detections: tests/test_helper_process.py); either way the model used is the written file's
+            cam = _Fallback(made, lambda: _calibrate_camera_here(cap, model_path, quiet)).result()
+            from calibration.camera import load_cameramodel
+
+            camera_model = load_cameramodel(model_path, field="station.cameramodel")
+            timings["camera_intrinsics"] = time.perf_counter() - t0  # with the helper: the wait for its model
+            if made is None:
+                _submit(helper, _camera_section, model_path)  # made now, remembered there for the report
+
+            meas, cal, fits, eyes = measure_and_fit(cap, camera_model, tmp, camera_path=model_path,
+                                                    timings=timings, quiet=quiet, display_detections=dets)
+            progress_done(quiet=quiet)
+
+            calibration = load_calibration(tmp / "calibration.json")
+            station_summary = {
+                "display_distance_m": meas.distance_m, "display_distance_sd_m": meas.distance_sd_m,
+                "display_distance_true_m": [truth["display"][e]["distance_m"] for e in EYES],
+                "camera_rms_px": cam["rms_px"], "camera_opencv_rms_px": cam["opencv_rms_px"],
+                "spaam_models": {e: fits[e].model for e in EYES}, "ipd_mm": cal["ipd_mm"], "ipd_true_mm": user.ipd_m * 1e3,
+                "rotation_centers_m": [eyes[e]["rotation_center_m"] for e in EYES],
+                "rotation_centers_true_m": truth["user"]["rotation_centers_m"],
+            }
+            # The report's calibration-quality section (its plots: 1.5-2.5 s of matplotlib) reads only
+            # the calibration outputs written above: a second process, started while the station was
+            # simulated, makes it while this one scores. Same report; without a second process, here.
+            # what the calibration computed already: the display views' detections, the SPAAM fits'
+            # residuals and leave-one-out errors (the section would detect and refit them again)
+            known = {"display_detections": meas.detections,
+                     "spaam_fits": {e: {"model": f.model, "residuals_px": f.residuals_px, "loo_px": f.loo_errors_px}
+                                    for e, f in fits.items()}}
+            quality = _submit_quality(helper, tmp, known)
             report = _score_into(tmp, headset=headset, user=user, calibration=calibration, modes=DEFAULT_MODES,
                                  depths_m=DEFAULT_DEPTHS_M, tracker=tracker, ipd_setting_m=user.ipd_setting_m,
                                  seed=seed, rendered=True, timings=timings, extra={"station": station_summary},
                                  quiet=quiet, tuning_noise_arcmin=tuning_noise_arcmin, quality=quality, helper=helper)
-        finally:
-            if helper is not None:  # its process exits once it has answered (nothing is left for it)
-                helper.close()
+        except BaseException:
+            if helper is not None:  # it may be writing into tmp, which is about to go: stopped, waited for
+                helper.stop()
+            raise
+        if helper is not None:  # its process exits once it has answered (nothing is left for it)
+            helper.close()
     return report
 
 

@@ -133,6 +133,19 @@ class HelperProcess:
             pass
         self._reap(kill=False)
 
+    def stop(self, timeout_s: float = 5.0) -> None:
+        """End the helper now, its calls unanswered, and wait (up to ``timeout_s``) until it has
+        gone: for a caller that failed, whose temporary files the helper may still be writing."""
+        try:
+            self.proc.stdin.close()
+        except OSError:
+            pass
+        try:
+            self.proc.kill()
+            self.proc.wait(timeout=timeout_s)
+        except (OSError, subprocess.TimeoutExpired):
+            pass
+
     def _reap(self, *, kill: bool) -> None:
         """Collect the helper's exit status in a thread, so that it leaves no zombie; ``kill`` first."""
         import threading
@@ -142,7 +155,10 @@ class HelperProcess:
                 self.proc.kill()
             except OSError:
                 pass
-        threading.Thread(target=self.proc.wait, name="arcal-helper-reaper", daemon=True).start()
+        try:
+            threading.Thread(target=self.proc.wait, name="arcal-helper-reaper", daemon=True).start()
+        except RuntimeError:  # the interpreter is shutting down: no new threads; the OS reaps it
+            pass
 
     def __enter__(self):
         return self
@@ -164,6 +180,11 @@ def _serve(warm: str | None = None) -> None:  # the helper's main loop
     import queue
     import threading
 
+    import signal
+
+    # Ctrl-C reaches the whole process group: the caller unwinds and stops this process; here it
+    # would only print a traceback from whatever call was running
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     proto_out = os.fdopen(os.dup(1), "wb")
     os.dup2(2, 1)  # anything the called code prints goes to stderr, not into the answers
     sys.stdout = sys.stderr

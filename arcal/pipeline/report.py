@@ -395,9 +395,11 @@ def _calibration_uncertainty(cal: dict | None, depths) -> dict:
 
 def calibration_quality(folder: Path, extra: dict, known: dict | None = None) -> dict:
     """Everything the calibration-quality section shows, read from the calibration outputs.
-    ``known``: what the calibration computed already and need not be recomputed (the same
-    numbers): ``display_detections`` (one per display view) and ``spaam_fits`` (see
-    :func:`_spaam_quality`)."""
+    ``known``: what the calibration computed already, not computed again: ``display_detections``
+    (one per display view: the same corners) and ``spaam_fits`` (:func:`_spaam_quality`: the fits'
+    residuals, the same to 1e-7 px, and their leave-one-out errors, calibration.json's own: in closed
+    form from 10 alignments per parameter, where the section alone refits; in the demo the two RMS
+    differ by 4e-4 of 3.6 px)."""
     known = known or {}
     notes = []
     loc = _locate(Path(folder), extra or {}, notes)

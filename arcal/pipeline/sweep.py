@@ -307,8 +307,11 @@ def _serial_loop(spec, camera_text, todo, folder, prog, stop_after):
 
 
 def _worker_setup(lp_threads: int):  # runs in each Dask worker process before any task
+    from arcal.workers import RENDER_WORKER_ENV
+
     os.environ["LP_NUM_THREADS"] = str(lp_threads)
     os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
+    os.environ[RENDER_WORKER_ENV] = "0"  # also on an existing cluster's workers (--scheduler)
     warm_process()
 
 
