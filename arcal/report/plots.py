@@ -47,6 +47,24 @@ def _plain_log_axis(ax, axis: str = "y") -> None:
     a.set_minor_formatter(NullFormatter())
 
 
+def _bars(ax, pos, lengths, width: float, color, label: str | None = None, *, horizontal: bool = False):
+    """Bars from 0 to ``lengths`` centred at ``pos`` as one collection (``ax.bar`` makes a patch
+    per bar: 120 of them were most of a figure's time); ``color`` one colour or one per bar."""
+    from matplotlib.collections import PolyCollection
+
+    pos, lengths = np.asarray(pos, float), np.asarray(lengths, float)
+    lo, hi = pos - width / 2, pos + width / 2
+    z = np.zeros_like(lengths)
+    if horizontal:
+        verts = np.stack([np.c_[z, lo], np.c_[lengths, lo], np.c_[lengths, hi], np.c_[z, hi]], axis=1)
+    else:
+        verts = np.stack([np.c_[lo, z], np.c_[lo, lengths], np.c_[hi, lengths], np.c_[hi, z]], axis=1)
+    coll = PolyCollection(verts, facecolors=color, edgecolors="none", label=label)
+    ax.add_collection(coll)
+    ax.autoscale_view()
+    return coll
+
+
 def _depth_axis(ax, depths):
     ax.set_xticks(depths)
     ax.set_xticklabels([f"{d:g}" for d in depths])
@@ -128,7 +146,7 @@ def camera_residuals_png(points_px, residuals_px, outliers_px, size_px, *, per_a
     a.set_title(title, pad=22)
     fig.colorbar(q, ax=a, label="|residual| (px)", fraction=0.035)
     bins = np.linspace(0, max(float(mag.max()) if mag.size else 0.1, 1e-6) * 1.05, 30)
-    b.hist(mag, bins=bins, color="tab:blue", alpha=0.8, label=f"{len(mag)} {what}")
+    b.hist(mag, bins=bins, color="tab:blue", alpha=0.8, label=f"{len(mag)} {what}", histtype="stepfilled")
     b.axvline(float(np.sqrt(np.mean(mag ** 2))) if mag.size else 0, color="k", ls="--",
               label=f"RMS |residual| {np.sqrt(np.mean(mag ** 2)) if mag.size else 0:.3f} px")
     b.set_xlabel("|residual| (px)")
@@ -201,11 +219,13 @@ def spaam_residuals_png(per_eye: dict) -> bytes:
         p = per_eye[e]
         r = np.linalg.norm(np.asarray(p["residuals_px"], float), axis=1)
         i = np.arange(1, len(r) + 1)
-        ax.bar(i - 0.2, r, width=0.4, color="tab:blue", label=f"fit residual (RMS {p['rms_px']:.2f} px)")
+        _bars(ax, i - 0.2, r, 0.4, "tab:blue", f"fit residual (RMS {p['rms_px']:.2f} px)")
+        top = float(r.max()) if r.size else 1.0
         if p.get("loo_px") is not None:
             lo = np.linalg.norm(np.asarray(p["loo_px"], float), axis=1)
-            ax.bar(i + 0.2, lo, width=0.4, color="tab:orange",
-                   label=f"leave-one-out error (RMS {p['loo_rms_px']:.2f} px)")
+            _bars(ax, i + 0.2, lo, 0.4, "tab:orange", f"leave-one-out error (RMS {p['loo_rms_px']:.2f} px)")
+            top = max(top, float(lo.max()) if lo.size else 0.0)
+        ax.set_ylim(0, top * 1.05 if top > 0 else 1.0)
         ax.set_xlabel("alignment")
         ax.set_ylabel("|error| (display px)")
         ax.set_title(f"SPAAM, {e} eye ({p['model']} model, {len(r)} alignments)")
@@ -227,7 +247,7 @@ def simulation_check_png(rows) -> bytes:
     z = [r["error"] / r["sd"] for r in rs]
     y = np.arange(len(rs))
     colors = ["tab:green" if abs(v) <= 2 else ("tab:orange" if abs(v) <= 3 else "tab:red") for v in z]
-    ax.barh(y, z, color=colors, label="error / reported sd")
+    _bars(ax, y, z, 0.8, colors, "error / reported sd", horizontal=True)
     ax.axvspan(-2, 2, color="tab:green", alpha=0.08, label="within 2 sd")
     ax.axvline(0, color="k", lw=0.8)
     ax.set_yticks(y)
