@@ -33,9 +33,9 @@ from scipy.spatial.transform import Rotation
 
 from arcal.conventions import EYES
 from arcal.io import atomic_output_dir, to_jsonable
+from arcal.profiles import HeadsetProfile, StationProfile, UserProfile
 from arcal.progress import progress, progress_done
 from arcal.workers import render_worker
-from arcal.profiles import HeadsetProfile, StationProfile, UserProfile
 from rendering.cameras import MatrixCamera, gl_projection_from_K
 from rendering.context import get_renderer, pose_gl_from_cv
 from calibration.alignments import write_alignments_csv

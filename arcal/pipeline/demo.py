@@ -21,7 +21,8 @@ from arcal.pipeline.report import write_report
 from arcal.progress import progress, progress_done
 from arcal.profiles import HeadsetProfile, UserProfile, load_station
 
-__all__ = ["run_demo", "run_score", "calibrate_station_camera", "measure_and_fit", "DEFAULT_DEPTHS_M", "DEFAULT_MODES"]
+__all__ = ["run_demo", "run_score", "calibrate_station_camera", "measure_and_fit", "quality_known", "DEFAULT_DEPTHS_M",
+           "DEFAULT_MODES"]
 
 DEFAULT_DEPTHS_M = (0.5, 1.0, 1.5, 2.0)
 DEFAULT_MODES = SCORE_MODES
@@ -61,9 +62,9 @@ def _score_into(folder: Path, *, headset, user, calibration, modes, depths_m, tr
     t0 = time.perf_counter()
     configs = _configs(headset, user, calibration, modes, tracker, ipd_setting_m, seed, tuning_noise_arcmin)
     timings["render_configs"] = time.perf_counter() - t0
-    made = {}
     import threading
 
+    made = {}
     # the verdict's scipy.stats (0.3 s to import) loaded by a thread while this one renders and waits
     # on OpenGL; joined before the report. Safe: nothing else imports here meanwhile but PIL's
     # plugins (the scorer's thread), which share no module with scipy
@@ -216,22 +217,35 @@ class _Fallback:
             return self.here()
 
 
-def _calibrate_camera_into(model_path: Path, detections, board, size_px) -> dict:
-    """The station camera calibrated (mrcal) from the station's ChArUco ``detections`` of its
-    intrinsics photos, written to ``model_path``; returns the RMS residuals the demo reports.
-    ``arcal demo``'s helper process runs this while the station renders its display views."""
-    from calibration.camera import calibrate_camera
-
-    cam = calibrate_camera(detections, board, size_px)
+def _written(cam, model_path: Path) -> dict:
+    """``cam`` (:func:`calibration.camera.calibrate_camera`'s result) written to ``model_path``; the
+    RMS residuals the demo reports."""
     Path(model_path).write_text(cam.cameramodel_text())
     return {"rms_px": cam.rms_px, "opencv_rms_px": cam.opencv["rms_px"]}
+
+
+def _calibrate_camera_into(model_path: Path, detections, board, size_px) -> dict:
+    """The station camera calibrated (mrcal) from the station's ChArUco ``detections`` of its
+    intrinsics photos, written to ``model_path`` (:func:`_written`). ``arcal demo``'s helper process
+    runs this while the station renders its display views."""
+    from calibration.camera import calibrate_camera
+
+    return _written(calibrate_camera(detections, board, size_px), model_path)
 
 
 def _calibrate_camera_here(cap, model_path: Path, quiet: bool) -> dict:
     """As :func:`_calibrate_camera_into`, the corners detected in the capture's written photos."""
-    cam = calibrate_station_camera(cap, quiet=quiet)
-    Path(model_path).write_text(cam.cameramodel_text())
-    return {"rms_px": cam.rms_px, "opencv_rms_px": cam.opencv["rms_px"]}
+    return _written(calibrate_station_camera(cap, quiet=quiet), model_path)
+
+
+def quality_known(meas, fits) -> dict:
+    """What the calibration computed that the report's quality section would compute again
+    (:func:`arcal.pipeline.report.calibration_quality`'s ``known``): the display views' detections
+    (``meas``: :func:`calibration.display.measure_display`), the SPAAM fits' residuals and
+    leave-one-out errors (``fits``: eye -> SpaamFit)."""
+    return {"display_detections": meas.detections,
+            "spaam_fits": {e: {"model": f.model, "residuals_px": f.residuals_px, "loo_px": f.loo_errors_px}
+                           for e, f in fits.items()}}
 
 
 def calibrate_station_camera(cap, *, quiet: bool = False):
@@ -368,15 +382,10 @@ def run_demo(out, *, headset: HeadsetProfile, user: UserProfile, station: str = 
                 "rotation_centers_m": [eyes[e]["rotation_center_m"] for e in EYES],
                 "rotation_centers_true_m": truth["user"]["rotation_centers_m"],
             }
-            # The report's calibration-quality section (its plots: 1.5-2.5 s of matplotlib) reads only
-            # the calibration outputs written above: a second process, started while the station was
-            # simulated, makes it while this one scores. Same report; without a second process, here.
-            # what the calibration computed already: the display views' detections, the SPAAM fits'
-            # residuals and leave-one-out errors (the section would detect and refit them again)
-            known = {"display_detections": meas.detections,
-                     "spaam_fits": {e: {"model": f.model, "residuals_px": f.residuals_px, "loo_px": f.loo_errors_px}
-                                    for e, f in fits.items()}}
-            quality = _submit_quality(helper, tmp, known)
+            # The report's calibration-quality section reads the calibration outputs written above
+            # and what the calibration computed (not detected and refitted again): the helper makes
+            # it while this process scores. Same report; without a helper, here.
+            quality = _submit_quality(helper, tmp, quality_known(meas, fits))
             report = _score_into(tmp, headset=headset, user=user, calibration=calibration, modes=DEFAULT_MODES,
                                  depths_m=DEFAULT_DEPTHS_M, tracker=tracker, ipd_setting_m=user.ipd_setting_m,
                                  seed=seed, rendered=True, timings=timings, extra={"station": station_summary},

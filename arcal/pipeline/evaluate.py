@@ -67,7 +67,7 @@ def _picture(composites, dots_px, dot_radius_px, size=110) -> bytes:
 def _rendered_scores(display_images, physical, cams, true_display, expected, P, scored, supersample, transmittance,
                      dot_radius_px):
     """The rendered scorer's work after the renders (no OpenGL: :func:`evaluate`'s worker thread):
-    returns ``(metrics, picture PNG or None)``; ``physical`` is the fixation's future of
+    returns ``(metrics, features found by both scorers, picture PNG or None)``; ``physical`` is the fixation's future of
     :func:`rendering.eyecam.detect_physical`, queued before on the same thread."""
     from rendering.eyecam import finish_eye_views
 
@@ -76,7 +76,7 @@ def _rendered_scores(display_images, physical, cams, true_display, expected, P, 
     m_re = metrics_from_pixels(cams, rv.phys_px, rv.overlay_px, P)
     found = scored & np.isfinite(m_re["disparity_error_signed_arcmin"])
     picture = _picture(rv.composite, rv.phys_px, dot_radius_px) if dot_radius_px is not None and found.any() else None
-    return m_re, picture
+    return m_re, found, picture
 
 
 #: The agreement the rendered and analytic scorers must reach (display pixels); rows over it are marked.
@@ -143,9 +143,8 @@ def evaluate(configs: dict[str, RenderConfig], *, true_viewer: StereoViewer, tru
 
         pool = render_worker("scoring")
 
-    def finish(rec, an, m_an, scored, fut):
-        m_re, picture = fut.result()
-        found = scored & np.isfinite(m_re["disparity_error_signed_arcmin"])
+    def finish(rec, an, m_an, fut):
+        m_re, found, picture = fut.result()
         rec["rendered"] = summarise_metrics(m_re, found)
         rec.update(an)
         # disagreement of the two scorers: the same feature's misalignment, in display pixels
@@ -225,7 +224,7 @@ def evaluate(configs: dict[str, RenderConfig], *, true_viewer: StereoViewer, tru
                                                                * c.K[0, 0] for c in cams] if pictures else None)
                 if behind is not None:
                     finish(*behind)
-                behind = (rec, an, m_an, scored, fut)
+                behind = (rec, an, m_an, fut)
                 t_render += time.perf_counter() - t0
         if behind is not None:
             t0 = time.perf_counter()

@@ -36,7 +36,7 @@ def _png(fig) -> bytes:
 
 def _plain_log_axis(ax, axis: str = "y") -> None:
     """Log scale with ticks at 1, 2, 5 x 10^k written as plain numbers (0.05, 0.1, 0.2 ... 20), no
-    minor ticks (unlabelled, they were a third of the results plot's time)."""
+    minor ticks (unlabelled; the results plot took 0.80 s with them, 0.63 without)."""
     from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter, NullLocator
 
     a = ax.yaxis if axis == "y" else ax.xaxis
