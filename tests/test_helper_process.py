@@ -139,7 +139,7 @@ def test_requests_waiting_counts_the_calls_behind_the_current_one():
     assert requests_waiting() == 0
     h = HelperProcess()
     try:
-        h.submit(time.sleep, 0.5)
+        h.submit(time.sleep, 1.0)  # long enough for the calls behind it to arrive, under any load
         seen = h.submit(requests_waiting)
         last = h.submit(operator.add, 1, 2)
         assert seen.result() >= 1 and last.result() == 3

@@ -23,6 +23,8 @@ __all__ = ["HelperProcess", "HelperGone", "requests_waiting"]
 _HEADER = struct.Struct("<Q")
 #: How long a caller waits for one answer before it gives the helper up (and does the work itself).
 HELPER_TIMEOUT_S = 300.0
+#: How long a helper whose answers have ended may take to exit before it is killed.
+_EXIT_GRACE_S = 5.0
 
 
 class HelperGone(ArcalError):
@@ -90,7 +92,9 @@ class HelperProcess:
                 with self._cv:
                     self._gone = f"{type(exc).__name__}: {exc}"
                     self._cv.notify_all()
-                self._reap(kill=True)
+                # the stream's end is also how a helper that was closed says goodbye: it closes its
+                # answers, then exits; give it that moment before it is killed
+                self._reap(kill=True, grace_s=_EXIT_GRACE_S if isinstance(exc, EOFError) else 0.0)
                 return
             with self._cv:
                 self._answers[i] = answer
@@ -146,17 +150,29 @@ class HelperProcess:
         except (OSError, subprocess.TimeoutExpired):
             pass
 
-    def _reap(self, *, kill: bool) -> None:
-        """Collect the helper's exit status in a thread, so that it leaves no zombie; ``kill`` first."""
+    def _reap(self, *, kill: bool, grace_s: float = 0.0) -> None:
+        """Collect the helper's exit status in a thread, so that it leaves no zombie. ``kill``: kill
+        it at once (``grace_s`` 0), or if it has not exited within ``grace_s`` seconds."""
         import threading
 
-        if kill:
+        def kill_it():
             try:
-                self.proc.kill()
+                self.proc.kill()  # a no-op once the helper's exit status is collected
             except OSError:
                 pass
+
+        def reap():
+            if kill and grace_s > 0:
+                try:
+                    self.proc.wait(timeout=grace_s)
+                except subprocess.TimeoutExpired:
+                    kill_it()
+            self.proc.wait()
+
+        if kill and grace_s <= 0:  # before this returns: the caller never meets a live helper after
+            kill_it()
         try:
-            threading.Thread(target=self.proc.wait, name="arcal-helper-reaper", daemon=True).start()
+            threading.Thread(target=reap, name="arcal-helper-reaper", daemon=True).start()
         except RuntimeError:  # the interpreter is shutting down: no new threads; the OS reaps it
             pass
 
