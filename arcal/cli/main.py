@@ -175,6 +175,20 @@ def _on_signal(signum, frame):
     raise Interrupted(signum)
 
 
+#: set by :func:`console_main`: once the command is done, a signal ends the program at once
+_EXIT_ON_SIGNAL_AFTER = False
+
+
+def _exit_on_signal(signum, frame):
+    """After the command's work (the ``arcal`` program's exit handlers, its last flush): a signal
+    ends the process at once with 128 + its number. Python's own Ctrl-C handler would raise in
+    whatever finaliser ran, where the exception is only printed, and the exit status would hide
+    the signal."""
+    import os
+
+    os._exit(128 + int(signum))
+
+
 def _install_signal_handlers() -> dict:
     old = {}
     for s in _SIGNALS:
@@ -255,7 +269,7 @@ def main(argv=None) -> int:
         finally:
             for s, h in old_handlers.items():
                 try:
-                    signal.signal(s, h if h is not None else signal.SIG_DFL)
+                    signal.signal(s, _exit_on_signal if _EXIT_ON_SIGNAL_AFTER else (h if h is not None else signal.SIG_DFL))
                 except (ValueError, OSError, TypeError):
                     pass
             _CAUGHT, _TAKEN, _PARSER = None, 0, None
@@ -312,16 +326,25 @@ def console_main() -> int:
     import os
     import threading
 
+    global _EXIT_ON_SIGNAL_AFTER
+    _EXIT_ON_SIGNAL_AFTER = True
     rc = main()
     if any(t.is_alive() and not t.daemon for t in threading.enumerate() if t is not threading.main_thread()):
         return rc
-    atexit._run_exitfuncs()
     try:
         sys.stdout.flush()
         sys.stderr.flush()
     except (OSError, ValueError):  # e.g. a closed pipe: leave it to the usual exit
         return rc
+    atexit._run_exitfuncs()
+    try:
+        sys.stdout.flush()
+        sys.stderr.flush()
+    except (OSError, ValueError):
+        return rc
     os._exit(rc)
+
+
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -100,7 +100,10 @@ def _start_simulate_and_wait_for_temporary(work: Path):
     t0 = time.monotonic()
     while time.monotonic() - t0 < 120:
         tmps = [q for q in work.iterdir() if q.name.startswith(".st.arcal-tmp-")]
-        if tmps and any((tmps[0] / "intrinsics").glob("*.png")):
+        # mid-write: photos taken, the display views (seconds of work) not begun. A temporary
+        # with photos alone is there until the last rename: a signal sent then may come after it
+        # (seen under load: exit 0, the new output in place)
+        if tmps and any((tmps[0] / "intrinsics").glob("*.png")) and not any((tmps[0] / "display").glob("*.png")):
             return p
         if p.poll() is not None:
             pytest.fail(f"simulate ended before it could be interrupted: {p.stderr.read()}")
@@ -135,6 +138,22 @@ def test_signals_unwind_like_ctrl_c(tmp_path, sig):
     assert err.strip().splitlines()[-1] == f"arcal: interrupted by {signal.Signals(sig).name}; unfinished outputs removed"
     assert len([ln for ln in err.splitlines() if ln.startswith("arcal:")]) == 1 and "Traceback" not in err
     assert _temporaries(tmp_path) == [] and _snapshot(tmp_path / "st") == old
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_a_signal_after_the_command_is_done_ends_the_program_with_its_status(tmp_path, sig):
+    """After the command's work and output (here ``--version``), in the exit handlers: the signal
+    ends the process at once with 128 + its number, the output already flushed; Python's own
+    Ctrl-C handler would raise in whatever finaliser ran, print "Exception ignored", and exit 0."""
+    code = ("import atexit, sys, time; atexit.register(time.sleep, 60); "
+            "atexit.register(print, 'in the exit handlers', file=sys.stderr, flush=True); "
+            "sys.argv = ['arcal', '--version']; from arcal.cli.main import console_main; sys.exit(console_main())")
+    p = subprocess.Popen([sys.executable, "-c", code], cwd=tmp_path, env=_env(), stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE, text=True)
+    assert p.stderr.readline() == "in the exit handlers\n"  # (run last-registered first: the sleep is next)
+    p.send_signal(sig)
+    out, err = p.communicate(timeout=30)
+    assert out.startswith("arcal ") and p.returncode == 128 + sig and err == "", (out, p.returncode, err)
 
 
 def test_a_kill_between_two_renames_is_repaired_by_the_next_run(tmp_path):
