@@ -145,7 +145,9 @@ def test_a_signal_after_the_command_is_done_ends_the_program_with_its_status(tmp
     """After the command's work and output (here ``--version``), in the exit handlers: the signal
     ends the process at once with 128 + its number, the output already flushed; Python's own
     Ctrl-C handler would raise in whatever finaliser ran, print "Exception ignored", and exit 0."""
-    code = ("import atexit, sys, time; atexit.register(time.sleep, 60); "
+    # the handler waits in short sleeps: a signal the kernel gives another thread (OpenBLAS's) is
+    # run by Python's main thread when it next runs Python code, not during one long sleep
+    code = ("import atexit, sys, time; atexit.register(lambda: [time.sleep(0.01) for _ in range(6000)]); "
             "atexit.register(print, 'in the exit handlers', file=sys.stderr, flush=True); "
             "sys.argv = ['arcal', '--version']; from arcal.cli.main import console_main; sys.exit(console_main())")
     p = subprocess.Popen([sys.executable, "-c", code], cwd=tmp_path, env=_env(), stdout=subprocess.PIPE,
