@@ -12,7 +12,8 @@ the command fails, else one ``arcal: warning:`` line each on stderr.
 
 from __future__ import annotations
 
-__all__ = ["ArcalError", "ArcalValueError", "InputError", "UnitError", "DegenerateError", "ArcalWarning"]
+__all__ = ["ArcalError", "ArcalValueError", "InputError", "UnitError", "DegenerateError", "ArcalWarning",
+           "Interrupted", "note_signal", "raise_if_signalled", "forget_signals"]
 
 
 class ArcalError(ValueError):
@@ -45,3 +46,38 @@ class DegenerateError(ArcalError):
 class ArcalWarning(UserWarning):
     """Something the user should know about a result that is still given (provenance that does not
     match, a file from another arcal version, a degenerate but usable geometry)."""
+
+
+# -- signals ------------------------------------------------------------------------------------------
+
+
+class Interrupted(KeyboardInterrupt):
+    """SIGINT, SIGTERM or SIGHUP (``signum``): unwinds like Ctrl-C, so temporary outputs are removed."""
+
+    def __init__(self, signum: int):
+        super().__init__(signum)
+        self.signum = signum
+
+
+_SIGNALLED: list[int] = []  # the signals the command line's handler received, in order
+
+
+def note_signal(signum: int) -> None:
+    """Record a received signal (the command line's handler, before it raises :class:`Interrupted`)."""
+    _SIGNALLED.append(int(signum))
+
+
+def forget_signals() -> None:
+    """A new command starts: no signal received yet."""
+    _SIGNALLED.clear()
+
+
+def raise_if_signalled() -> None:
+    """Raise :class:`Interrupted` if a signal was received since the command started. The handler
+    raises at once, but where it runs inside a library call that catches every ``Exception`` the
+    raise is lost (seen: PyOpenGL's argument converters, run by ctypes, whose error pyrender's
+    ``except Exception: pass`` drops; the command then ran to its end, exit 0). So each output's
+    last step, its rename into place, and the progress lines ask here: an interrupted command
+    never publishes its output nor reports success."""
+    if _SIGNALLED:
+        raise Interrupted(_SIGNALLED[0])

@@ -24,7 +24,7 @@ import stat
 import tempfile
 from pathlib import Path
 
-from arcal.errors import InputError
+from arcal.errors import InputError, raise_if_signalled
 from arcal.limits import MAX_CSV_FIELD_BYTES, MAX_CSV_ROWS, MAX_INPUT_BYTES
 
 __all__ = [
@@ -478,6 +478,7 @@ def atomic_write_bytes(path, data: bytes, *, force: bool = False, flag: str = "-
             f.flush()
             os.fsync(f.fileno())
         os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes it private; the result is an ordinary file
+        raise_if_signalled()  # an interrupted command publishes nothing (its temporary is removed)
         if _lstat(p) is not None:
             _check_file_target(p, True, flag)
             os.replace(tmp, p)
@@ -608,6 +609,7 @@ class atomic_output_dir:
             self._cleanup()
             return False
         try:
+            raise_if_signalled()  # an interrupted command publishes nothing (the temporary is removed)
             self._swap()
         except OSError as exc:
             self._cleanup()

@@ -5,11 +5,15 @@ from __future__ import annotations
 
 import sys
 
+from arcal.errors import raise_if_signalled
+
 __all__ = ["progress", "progress_done"]
 
 
 def progress(msg: str, *, quiet: bool = False) -> None:
-    """Show ``msg`` ("stage: detail") on a terminal."""
+    """Show ``msg`` ("stage: detail") on a terminal. Long work calls this between its steps, so a
+    received signal whose raise a library swallowed stops it here (:func:`arcal.errors.raise_if_signalled`)."""
+    raise_if_signalled()
     if quiet or not msg or not sys.stderr.isatty():
         return
     print(f"\r{msg}\033[K", end="", file=sys.stderr, flush=True)

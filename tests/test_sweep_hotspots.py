@@ -258,11 +258,11 @@ def test_render_worker_inline_where_a_sweep_worker_says_so(monkeypatch):
     assert worker_environ(1)[RENDER_WORKER_ENV] == "0"
     for value, threaded in (("0", False), ("1", True)):
         monkeypatch.setenv(RENDER_WORKER_ENV, value)
-        before = threading.active_count()
         with render_worker("test") as w:
             ok = w.submit(sum, [1, 2, 3])
             bad = w.submit(int, "x")
             assert ok.result() == 6
             with pytest.raises(ValueError):
                 bad.result()
-            assert (threading.active_count() > before) == threaded
+            # its own thread, by name (other threads may come and go meanwhile)
+            assert any(t.name.startswith("arcal-test") for t in threading.enumerate()) == threaded

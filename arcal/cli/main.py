@@ -22,7 +22,7 @@ import signal
 import sys
 import warnings
 
-from arcal.errors import ArcalError
+from arcal.errors import ArcalError, Interrupted, forget_signals, note_signal, raise_if_signalled
 
 __all__ = ["main", "console_main", "build_parser", "take_warnings"]
 
@@ -158,18 +158,11 @@ def _spaced_value_hint(message: str) -> str:
 # -- signals ------------------------------------------------------------------------------------------
 
 
-class Interrupted(KeyboardInterrupt):
-    """SIGINT, SIGTERM or SIGHUP: unwinds like Ctrl-C, so temporary outputs are removed."""
-
-    def __init__(self, signum: int):
-        super().__init__(signum)
-        self.signum = signum
-
-
 _SIGNALS = tuple(s for s in (getattr(signal, n, None) for n in ("SIGINT", "SIGTERM", "SIGHUP")) if s is not None)
 
 
 def _on_signal(signum, frame):
+    note_signal(signum)  # asked again before any output is published (the raise can be lost)
     for s in _SIGNALS:  # the unwinding (removing temporaries) runs to its end
         signal.signal(s, signal.SIG_IGN)
     raise Interrupted(signum)
@@ -258,6 +251,7 @@ def main(argv=None) -> int:
     global _CAUGHT, _TAKEN, _PARSER
     argv = _join_spaced_units(_join_negative_values(list(sys.argv[1:] if argv is None else argv)))
     debug = "--debug" in argv
+    forget_signals()
     old_handlers = _install_signal_handlers()
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
@@ -273,6 +267,7 @@ def main(argv=None) -> int:
                 except (ValueError, OSError, TypeError):
                     pass
             _CAUGHT, _TAKEN, _PARSER = None, 0, None
+            forget_signals()  # (a library call after main() in this process is not interrupted)
 
 
 def _run(argv, debug: bool) -> int:
@@ -283,6 +278,7 @@ def _run(argv, debug: bool) -> int:
         _preload_native(getattr(args, "command", None))
         _install_signal_handlers()  # again, after the native imports
         rc = int(args.func(args) or 0)
+        raise_if_signalled()  # a signal whose raise a library swallowed: not a success
         for w in take_warnings():
             print(f"arcal: warning: {w}", file=sys.stderr)
         return rc
@@ -314,6 +310,14 @@ def _run(argv, debug: bool) -> int:
     except KeyboardInterrupt:
         print("arcal: interrupted; unfinished outputs removed", file=sys.stderr)
         return 130
+    except Exception:  # noqa: BLE001 - a bug's traceback, unless a signal's raise became this error
+        from arcal.errors import _SIGNALLED
+
+        if not _SIGNALLED:
+            raise
+        name = signal.Signals(_SIGNALLED[0]).name
+        print(f"arcal: interrupted by {name}; unfinished outputs removed", file=sys.stderr)
+        return 128 + _SIGNALLED[0]
 
 
 def console_main() -> int:

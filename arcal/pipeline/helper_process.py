@@ -74,7 +74,12 @@ class HelperProcess:
 
         code = "from arcal.pipeline.helper_process import _serve; _serve(%r)" % (warm,)
         try:
-            self.proc = subprocess.Popen([sys.executable, "-c", code], stdin=subprocess.PIPE, stdout=subprocess.PIPE)
+            # -P: not the current folder on the module path (a user's file there would shadow a
+            # module the calls need); arcal's own folder instead, where the caller found it
+            root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+            path = os.pathsep.join(p for p in (root, os.environ.get("PYTHONPATH", "")) if p)
+            self.proc = subprocess.Popen([sys.executable, "-P", "-c", code], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                         env={**os.environ, "PYTHONPATH": path})
         except OSError as exc:
             raise HelperGone(f"could not start a helper process: {exc}") from None
         self._sent = 0

@@ -158,6 +158,51 @@ def test_a_signal_after_the_command_is_done_ends_the_program_with_its_status(tmp
     assert out.startswith("arcal ") and p.returncode == 128 + sig and err == "", (out, p.returncode, err)
 
 
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_a_signal_whose_raise_a_library_swallows_still_interrupts_the_command(tmp_path, monkeypatch, capsys, sig):
+    """The handler's raise can be lost: it once ran inside PyOpenGL's argument converter, whose
+    error pyrender drops (``except Exception: pass``), and the station ran to its end, exit 0, the
+    new output in place. Here the signal comes while the output is built and its raise is
+    swallowed: the command still ends 128 + the signal, with the old output in place and no
+    temporary left."""
+    from arcal.cli.main import main
+    import arcal.io as io
+
+    old = _old_output(tmp_path, "stim")
+    enter = io.atomic_output_dir.__enter__
+
+    def enter_then_a_swallowed_signal(self):
+        tmp = enter(self)
+        try:
+            os.kill(os.getpid(), sig)
+            for _ in range(100):  # Python runs the handler at its next step here
+                time.sleep(0.001)
+        except BaseException:  # noqa: BLE001 - what a library that catches everything does
+            pass
+        return tmp
+
+    monkeypatch.setattr(io.atomic_output_dir, "__enter__", enter_then_a_swallowed_signal)
+    monkeypatch.chdir(tmp_path)
+    rc = main(["noparallax", "stimuli", "--out", "stim", "--force"])
+    err = capsys.readouterr().err
+    assert rc == 128 + sig and err.strip() == f"arcal: interrupted by {signal.Signals(sig).name}; unfinished outputs removed"
+    assert _snapshot(tmp_path / "stim") == old and _temporaries(tmp_path) == []
+    assert signal.getsignal(signal.SIGINT) is not signal.SIG_IGN  # the handlers given back
+    atomic_write_bytes(tmp_path / "after.txt", b"x")  # and a later write in this process not refused
+
+
+def test_an_atomic_file_write_after_a_received_signal_is_not_published(tmp_path):
+    from arcal.errors import Interrupted, forget_signals, note_signal
+
+    note_signal(signal.SIGTERM)
+    try:
+        with pytest.raises(Interrupted):
+            atomic_write_bytes(tmp_path / "out.json", b"{}")
+    finally:
+        forget_signals()
+    assert list(tmp_path.iterdir()) == []  # neither the file nor its temporary
+
+
 def test_a_kill_between_two_renames_is_repaired_by_the_next_run(tmp_path):
     """Where the filesystem cannot exchange two names atomically, the swap is two renames; a kill
     between them leaves the old output under its old-name and no output. The next run puts it back."""
