@@ -454,6 +454,15 @@ def _fsync_dir(d: Path):
 
 
 def _umask() -> int:
+    """The process's umask, read from ``/proc/self/status`` (Linux 4.7+). Elsewhere it is set and set
+    back, the only portable way: a file another thread creates at that instant gets mode 0666."""
+    try:
+        with open("/proc/self/status", "rb") as f:
+            for line in f:
+                if line.startswith(b"Umask:"):
+                    return int(line.split()[1], 8)
+    except (OSError, ValueError, IndexError):
+        pass
     u = os.umask(0)
     os.umask(u)
     return u

@@ -271,3 +271,23 @@ def test_recorded_paths_name_the_final_folder(tmp_path):
     assert rec["inputs"]["alignments"]["path"] == str((tmp_path / "rep" / "capture" / "alignments.csv").absolute())
     assert rec2["inputs"]["capture"]["path"] == str((tmp_path / "rep" / "capture").absolute())
     assert Path(rec["inputs"]["alignments"]["path"]).is_file()  # it exists, where it was recorded
+
+
+@pytest.mark.parametrize("umask", [0o022, 0o077])
+def test_outputs_take_the_umask_read_without_changing_it(tmp_path, umask):
+    """Files and folders arcal writes have the modes the user's umask gives (read, not set and set
+    back, which left a moment where another thread's new file got mode 0666)."""
+    import stat
+
+    from arcal.io import _umask
+
+    old = os.umask(umask)
+    try:
+        assert _umask() == umask
+        f = atomic_write_bytes(tmp_path / "a.json", b"{}")
+        with atomic_output_dir(tmp_path / "d") as tmp:
+            (tmp / "x").write_text("x")
+        assert stat.S_IMODE(f.stat().st_mode) == 0o666 & ~umask
+        assert stat.S_IMODE((tmp_path / "d").stat().st_mode) == 0o777 & ~umask
+    finally:
+        os.umask(old)
