@@ -13,7 +13,7 @@ the command fails, else one ``arcal: warning:`` line each on stderr.
 from __future__ import annotations
 
 __all__ = ["ArcalError", "ArcalValueError", "InputError", "UnitError", "DegenerateError", "ArcalWarning",
-           "Interrupted", "note_signal", "raise_if_signalled", "forget_signals"]
+           "Interrupted", "note_signal", "received_signal", "raise_if_signalled", "forget_signals"]
 
 
 class ArcalError(ValueError):
@@ -72,12 +72,17 @@ def forget_signals() -> None:
     _SIGNALLED.clear()
 
 
+def received_signal() -> int | None:
+    """The first signal received since the command started, or None."""
+    return _SIGNALLED[0] if _SIGNALLED else None
+
+
 def raise_if_signalled() -> None:
     """Raise :class:`Interrupted` if a signal was received since the command started. The handler
-    raises at once, but where it runs inside a library call that catches every ``Exception`` the
-    raise is lost (seen: PyOpenGL's argument converters, run by ctypes, whose error pyrender's
-    ``except Exception: pass`` drops; the command then ran to its end, exit 0). So each output's
+    raises at once, but where it runs inside a library call that catches every error, the raise is
+    lost (seen: PyOpenGL's argument converters, run by ctypes, whose error a catch-all handler in
+    pyrender's shader code drops; the command then ran to its end, exit 0). So each output's
     last step, its rename into place, and the progress lines ask here: an interrupted command
     never publishes its output nor reports success."""
-    if _SIGNALLED:
-        raise Interrupted(_SIGNALLED[0])
+    if (signum := received_signal()) is not None:
+        raise Interrupted(signum)

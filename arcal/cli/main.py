@@ -22,7 +22,7 @@ import signal
 import sys
 import warnings
 
-from arcal.errors import ArcalError, Interrupted, forget_signals, note_signal, raise_if_signalled
+from arcal.errors import ArcalError, Interrupted, forget_signals, note_signal, raise_if_signalled, received_signal
 
 __all__ = ["main", "console_main", "build_parser", "take_warnings"]
 
@@ -168,10 +168,6 @@ def _on_signal(signum, frame):
     raise Interrupted(signum)
 
 
-#: set by :func:`console_main`: once the command is done, a signal ends the program at once
-_EXIT_ON_SIGNAL_AFTER = False
-
-
 def _exit_on_signal(signum, frame):
     """After the command's work (the ``arcal`` program's exit handlers, its last flush): a signal
     ends the process at once with 128 + its number. Python's own Ctrl-C handler would raise in
@@ -248,6 +244,13 @@ def _error_line(msg: str) -> str:
 
 
 def main(argv=None) -> int:
+    """Run the command line ``argv`` (default ``sys.argv[1:]``); its exit status."""
+    return _main(argv, exit_on_signal_after=False)
+
+
+def _main(argv, *, exit_on_signal_after: bool) -> int:
+    """:func:`main`; ``exit_on_signal_after``: once the command is done, a signal ends the process
+    (:func:`_exit_on_signal`) instead of the signal handlers being given back."""
     global _CAUGHT, _TAKEN, _PARSER
     argv = _join_spaced_units(_join_negative_values(list(sys.argv[1:] if argv is None else argv)))
     debug = "--debug" in argv
@@ -263,7 +266,7 @@ def main(argv=None) -> int:
         finally:
             for s, h in old_handlers.items():
                 try:
-                    signal.signal(s, _exit_on_signal if _EXIT_ON_SIGNAL_AFTER else (h if h is not None else signal.SIG_DFL))
+                    signal.signal(s, _exit_on_signal if exit_on_signal_after else (h if h is not None else signal.SIG_DFL))
                 except (ValueError, OSError, TypeError):
                     pass
             _CAUGHT, _TAKEN, _PARSER = None, 0, None
@@ -304,20 +307,19 @@ def _run(argv, debug: bool) -> int:
         print(_error_line(f"{where}{exc.strerror or exc}"), file=sys.stderr)
         return 2
     except Interrupted as exc:
-        name = signal.Signals(exc.signum).name
-        print(f"arcal: interrupted by {name}; unfinished outputs removed", file=sys.stderr)
-        return 128 + int(exc.signum)
+        return _interrupted(exc.signum)
     except KeyboardInterrupt:
         print("arcal: interrupted; unfinished outputs removed", file=sys.stderr)
         return 130
     except Exception:  # noqa: BLE001 - a bug's traceback, unless a signal's raise became this error
-        from arcal.errors import _SIGNALLED
-
-        if not _SIGNALLED:
+        if received_signal() is None:
             raise
-        name = signal.Signals(_SIGNALLED[0]).name
-        print(f"arcal: interrupted by {name}; unfinished outputs removed", file=sys.stderr)
-        return 128 + _SIGNALLED[0]
+        return _interrupted(received_signal())
+
+
+def _interrupted(signum: int) -> int:
+    print(f"arcal: interrupted by {signal.Signals(signum).name}; unfinished outputs removed", file=sys.stderr)
+    return 128 + int(signum)
 
 
 def console_main() -> int:
@@ -330,25 +332,23 @@ def console_main() -> int:
     import os
     import threading
 
-    global _EXIT_ON_SIGNAL_AFTER
-    _EXIT_ON_SIGNAL_AFTER = True
-    rc = main()
+    def flushed() -> bool:
+        try:
+            sys.stdout.flush()
+            sys.stderr.flush()
+            return True
+        except (OSError, ValueError):  # e.g. a closed pipe: leave it to the usual exit
+            return False
+
+    rc = _main(None, exit_on_signal_after=True)
     if any(t.is_alive() and not t.daemon for t in threading.enumerate() if t is not threading.main_thread()):
         return rc
-    try:
-        sys.stdout.flush()
-        sys.stderr.flush()
-    except (OSError, ValueError):  # e.g. a closed pipe: leave it to the usual exit
+    if not flushed():  # (the output is out before the exit handlers run)
         return rc
     atexit._run_exitfuncs()
-    try:
-        sys.stdout.flush()
-        sys.stderr.flush()
-    except (OSError, ValueError):
+    if not flushed():
         return rc
     os._exit(rc)
-
-
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -161,7 +161,7 @@ def test_a_signal_after_the_command_is_done_ends_the_program_with_its_status(tmp
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
 def test_a_signal_whose_raise_a_library_swallows_still_interrupts_the_command(tmp_path, monkeypatch, capsys, sig):
     """The handler's raise can be lost: it once ran inside PyOpenGL's argument converter, whose
-    error pyrender drops (``except Exception: pass``), and the station ran to its end, exit 0, the
+    error pyrender's catch-all handler drops, and the station ran to its end, exit 0, the
     new output in place. Here the signal comes while the output is built and its raise is
     swallowed: the command still ends 128 + the signal, with the old output in place and no
     temporary left."""
