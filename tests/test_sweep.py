@@ -265,3 +265,52 @@ def test_an_existing_scheduler_runs_the_same_tasks(tmp_path, serial_table, camer
     assert res["n_run"] == 2 and res["table"] is None  # stopped early: no results table yet
     got = collect(tmp_path / "e", [(0, 0), (0, 1)])
     _assert_same_rows(serial_table.slice(0, got.num_rows), got)
+
+
+# -- the engine's choice (fast) ---------------------------------------------------------------------------
+
+@pytest.mark.parametrize("n, rendered, workers, cpus, scheduler, engine", [
+    (8, False, 2, 2, None, "serial"),  # 8 x 1 s over 2 lanes saves 4 s: not twice the cluster's 4 s
+    (32, False, 2, 2, None, "dask"),  # saves 16 s
+    (8, True, 2, 2, None, "dask"),  # 8 x 2.6 s saves 10.4 s
+    (1000, False, 1, 2, None, "serial"),  # one worker: nothing runs side by side
+    (1000, False, 4, 1, None, "serial"),  # one usable CPU, likewise
+    (1, False, 2, 2, "tcp://127.0.0.1:8786", "dask"),  # a cluster that exists is the user's choice
+])
+def test_auto_engine_runs_dask_only_where_it_saves_more_than_its_start(n, rendered, workers, cpus, scheduler, engine):
+    from arcal.pipeline.sweep import CLUSTER_OVERHEAD_SECONDS, TASK_SECONDS, choose_engine
+
+    got, why = choose_engine(n, rendered=rendered, workers=workers, cpus=cpus, scheduler=scheduler)
+    assert got == engine, why
+    lanes = min(workers, cpus)
+    saved = n * TASK_SECONDS["rendered" if rendered else "analytic"] * (1 - 1 / lanes)
+    if scheduler is None:  # the rule as documented: Dask where it saves more than twice its start
+        assert (got == "dask") == (lanes > 1 and saved > 2 * CLUSTER_OVERHEAD_SECONDS)
+    assert why and "\n" not in why
+
+
+@pytest.mark.slow
+def test_auto_runs_a_small_sweep_serially_and_says_why(tmp_path, camera_text, capsys):
+    from arcal.pipeline.sweep import run_sweep
+
+    res = run_sweep(_spec(), tmp_path / "a", engine="auto", workers=2, camera_text=camera_text, stop_after=1)
+    assert res["engine"] == "serial" and "too few" in res["engine_reason"]
+    assert "on engine serial" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_the_cli_s_dask_sweep_calibrates_while_its_cluster_starts(tmp_path, serial_table):
+    """The whole command as a user runs it with --engine dask on a sweep too small to gain: it says so,
+    starts the cluster beside the station camera's calibration (the camera of the sweep's seed, the
+    serial fixture's), and gives the serial rows."""
+    import pyarrow.parquet as pq
+
+    cmd = [sys.executable, "-m", "arcal.cli.main", "sweep", *SWEEP_ARGS, "--engine", "dask", "--workers", "2",
+           "--out", str(tmp_path / "c"), "--json"]
+    r = subprocess.run(cmd, cwd=REPO, env={**os.environ, "PYOPENGL_PLATFORM": "egl"}, capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    res = json.loads(r.stdout)
+    assert res["engine"] == "dask" and res["engine_reason"] == "--engine dask"
+    assert "would likely finish sooner" in r.stderr and "starting 2 Dask workers meanwhile" in r.stderr
+    assert res["seconds"]["cluster_start"] > 0
+    _assert_same_rows(serial_table, pq.read_table(tmp_path / "c" / "results.parquet"))

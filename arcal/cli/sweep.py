@@ -28,8 +28,10 @@ def register(sub):
     p.add_argument("--analytic-only", action="store_true",
                    help="score with the analytic scorer alone (the station's images are still rendered and measured)")
     p.add_argument("--station", default="default", help="station profile (default default)")
-    p.add_argument("--engine", choices=("serial", "dask"), default="dask",
-                   help="serial: in this process; dask: Dask's distributed scheduler (default dask)")
+    p.add_argument("--engine", choices=("auto", "serial", "dask"), default="auto",
+                   help="serial: in this process; dask: Dask's distributed scheduler; auto (default): dask where "
+                        "the sweep is large enough to gain from its workers, else serial (the choice and why are "
+                        "printed)")
     g = p.add_mutually_exclusive_group()
     g.add_argument("--workers", type=int, default=2, help="LocalCluster worker processes (default 2)")
     g.add_argument("--scheduler", metavar="ADDRESS", help="an existing Dask scheduler, e.g. tcp://host:8786")
@@ -77,25 +79,33 @@ def cmd_sweep(args) -> int:
                      station=load_station(args.station))
     t0 = time.perf_counter()
     eng = None
+    engine, n_planned = args.engine, None
     try:
-        if args.engine == "dask" and args.sensitivity:  # one cluster for the base sweep and every rerun
-            from arcal.pipeline.sweep import DaskEngine
+        if args.sensitivity:  # one engine, and one cluster, for the base sweep and every rerun
+            from arcal.pipeline.sweep import SENSITIVITY_FACTORS, DaskEngine, choose_engine
 
-            eng = DaskEngine(workers=args.workers, scheduler=args.scheduler, lp_threads=spec.lp_threads)
-        res = run_sweep(spec, args.out, engine=args.engine, workers=args.workers, scheduler=args.scheduler,
-                        resume=args.resume, force=args.force, dask_engine=eng)
+            n_planned = args.users * args.units * (1 + len(SENSITIVITY_FACTORS))
+            if engine == "auto":
+                engine, why = choose_engine(n_planned, rendered=spec.rendered, workers=args.workers,
+                                            scheduler=args.scheduler)
+            if engine == "dask":
+                eng = DaskEngine(workers=args.workers, scheduler=args.scheduler, lp_threads=spec.lp_threads,
+                                 station=spec.station)
+        res = run_sweep(spec, args.out, engine=engine, workers=args.workers, scheduler=args.scheduler,
+                        resume=args.resume, force=args.force, dask_engine=eng, engine_tasks=n_planned)
         summary = summarise(res["table"], seed=args.seed)
         sens = None
         if args.sensitivity:
             cam = (Path(args.out) / "station.cameramodel").read_text()
-            sens = sensitivity(spec, res["table"], Path(args.out), engine=args.engine, workers=args.workers,
+            sens = sensitivity(spec, res["table"], Path(args.out), engine=res["engine"], workers=args.workers,
                                scheduler=args.scheduler, quiet=False, camera_text=cam, dask_engine=eng)
     finally:
         if eng is not None:
             eng.close()
     dt = time.perf_counter() - t0
-    result = {"engine": res["engine"], "n_tasks": res["n_tasks"], "n_run": res["n_run"], "n_resumed": res["n_resumed"],
-              "workers": None if args.engine == "serial" or args.scheduler else args.workers,
+    result = {"engine": res["engine"], "engine_reason": res["engine_reason"], "n_tasks": res["n_tasks"],
+              "n_run": res["n_run"], "n_resumed": res["n_resumed"],
+              "workers": None if res["engine"] == "serial" or args.scheduler else args.workers,
               "headset": headset.name, "seed": args.seed, "rendered": spec.rendered,
               "seconds": {**res["seconds"], "total": dt}, "summary": summary, "out": args.out}
     if sens is not None:

@@ -37,7 +37,19 @@ from arcal.io import atomic_write_bytes, atomic_write_text, to_jsonable
 from arcal.population import ADULTS, UnitTolerance, UserDistribution, draw_user, ipd_setting_error_m, task_rng
 
 __all__ = ["SweepSpec", "run_task", "run_sweep", "summarise", "sensitivity", "SENSITIVITY_FACTORS",
-           "calibrate_sweep_camera", "RESULT_COLUMNS", "warm_process", "collect", "DaskEngine", "worker_environ"]
+           "calibrate_sweep_camera", "RESULT_COLUMNS", "warm_process", "collect", "DaskEngine", "worker_environ",
+           "ENGINES", "choose_engine", "usable_cpus"]
+
+#: ``--engine`` choices; ``auto`` runs serially where Dask's cluster would cost more than it saves.
+ENGINES = ("auto", "serial", "dask")
+
+#: What :func:`choose_engine` expects a task and the cluster to cost (seconds on one core): a
+#: LocalCluster's start (scheduler, one nanny and one worker process each, their imports and the
+#: renderer) and each worker's first task over the others (shaders compiled, caches filled). The
+#: task costs are the bench's ``sweep-task`` records, rounded up.
+TASK_SECONDS = {"analytic": 1.0, "rendered": 2.6}
+CLUSTER_OVERHEAD_SECONDS = 4.0
+
 
 #: The columns every results table has (then the drawn and measured parameters).
 RESULT_COLUMNS = ("unit", "user", "mode", "depth_m", "disparity_error_arcmin", "disparity_error_signed_arcmin", "jnd",
@@ -259,6 +271,39 @@ def _write_task(folder: Path, unit: int, user: int, rows: list[dict]) -> None:
 
 # -- engines -------------------------------------------------------------------------------------------
 
+def usable_cpus() -> int:
+    """CPUs this process may run on (its affinity mask, where the platform has one)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        return os.cpu_count() or 1
+
+
+def choose_engine(n_tasks: int, *, rendered: bool, workers: int, scheduler: str | None = None,
+                  cpus: int | None = None) -> tuple[str, str]:
+    """``("serial" | "dask", why)`` for ``--engine auto``: Dask where it is expected to save more
+    than twice what its cluster costs (:data:`CLUSTER_OVERHEAD_SECONDS`), i.e. where ``n_tasks``
+    tasks of :data:`TASK_SECONDS` spread over ``min(workers, cpus)`` processes finish sooner by
+    that margin; an existing ``scheduler`` is always used (its workers may be other machines')."""
+    if scheduler:
+        return "dask", f"an existing Dask scheduler ({scheduler})"
+    cpus = usable_cpus() if cpus is None else int(cpus)
+    lanes = min(int(workers), cpus)
+    kind = "rendered" if rendered else "analytic"
+    serial_s = n_tasks * TASK_SECONDS[kind]
+    saved_s = serial_s * (1.0 - 1.0 / lanes) if lanes > 1 else 0.0
+    if lanes < 2:
+        why = (f"{workers} worker{'s' if workers != 1 else ''} on {cpus} usable CPU{'s' if cpus != 1 else ''}: "
+               "Dask's processes could not run side by side")
+        return "serial", why
+    if saved_s <= 2.0 * CLUSTER_OVERHEAD_SECONDS:
+        return "serial", (f"{n_tasks} {kind} task{'s' if n_tasks != 1 else ''} (about {serial_s:.0f} s serially) are "
+                          f"too few for {lanes} Dask workers to save more than twice their cluster's "
+                          f"~{CLUSTER_OVERHEAD_SECONDS:.0f} s start")
+    return "dask", (f"{n_tasks} {kind} tasks (about {serial_s:.0f} s serially) over {lanes} Dask workers save about "
+                    f"{saved_s:.0f} s against their cluster's ~{CLUSTER_OVERHEAD_SECONDS:.0f} s start")
+
+
 class _Progress:
     def __init__(self, total: int, quiet: bool, label: str = "sweep"):
         import sys
@@ -291,7 +336,7 @@ def _run_serial(spec, camera_text, todo, folder, prog, stop_after, timings):
     t0 = time.perf_counter()
     os.environ.setdefault("LP_NUM_THREADS", str(spec.lp_threads))
     if todo and stop_after != 0:
-        warm_process()
+        warm_process(spec.station)
     timings["cluster_start"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     _serial_loop(spec, camera_text, todo, folder, prog, stop_after)
@@ -306,23 +351,29 @@ def _serial_loop(spec, camera_text, todo, folder, prog, stop_after):
         prog.step()
 
 
-def _worker_setup(lp_threads: int):  # runs in each Dask worker process before any task
+def _worker_setup(lp_threads: int, station=None):  # runs in each Dask worker process before any task
     from arcal.workers import RENDER_WORKER_ENV
 
     os.environ["LP_NUM_THREADS"] = str(lp_threads)
     os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
     os.environ[RENDER_WORKER_ENV] = "0"  # also on an existing cluster's workers (--scheduler)
-    warm_process()
+    warm_process(station)
 
 
-def warm_process() -> None:
-    """Import what a task needs and create the process's one renderer (reused by every task it runs)."""
+def warm_process(station=None) -> None:
+    """Import what a task needs and create the process's one renderer (reused by every task it
+    runs); with the sweep's ``station`` profile also its camera's lens maps (cached per process),
+    which every task's station simulation warps through."""
     import calibration.display  # noqa: F401
     import calibration.spaam  # noqa: F401
     import mrcal  # noqa: F401
     from rendering.context import get_renderer
 
     get_renderer()
+    if station is not None:
+        from simulation.lens import StationLens
+
+        StationLens(station.K, station.distortion, (station.camera_width_px, station.camera_height_px))
 
 
 def worker_environ(lp_threads: int = 1) -> dict:
@@ -341,18 +392,20 @@ class DaskEngine:
     several sweeps (``--sensitivity``); a context manager."""
 
     def __init__(self, *, workers: int = 2, scheduler: str | None = None, lp_threads: int = 1,
-                 memory_limit: str = "3GiB"):
+                 memory_limit: str = "3GiB", station=None):
         from dask.distributed import Client, LocalCluster
 
         t0 = time.perf_counter()
         env = worker_environ(lp_threads)
         self.cluster = None
+        import dask
+
+        # a loaded machine starts processes slowly: connections wait up to 2 min, not Dask's 30 s
+        dask.config.set({"distributed.comm.timeouts.connect": "120s"})
         if scheduler:
             self.client = Client(scheduler)
             self.client.wait_for_workers(1)
         else:
-            import dask
-
             dask.config.set({"distributed.nanny.pre-spawn-environ": env})
             # no dashboard; the scheduler's HTTP server (health, metrics) on a free port, not 8787:
             # two clusters at once (the bench's 1 and 2 workers) then start without a warning
@@ -361,7 +414,7 @@ class DaskEngine:
                                         scheduler_kwargs={"dashboard_address": ":0"})
             self.client = Client(self.cluster)
             self.client.wait_for_workers(int(workers))
-        self.client.run(_worker_setup, lp_threads)
+        self.client.run(_worker_setup, lp_threads, station)
         self.start_seconds = time.perf_counter() - t0
 
     def close(self):
@@ -384,12 +437,17 @@ class DaskEngine:
         self.close()
 
 
-def _run_dask(spec, camera_text, todo, folder, prog, *, workers, scheduler, stop_after, timings, engine=None):
+def _run_dask(spec, camera_text, todo, folder, prog, *, stop_after, timings, engine, own: bool):
+    """The tasks on ``engine`` (a :class:`DaskEngine`, or a future of one still starting); closes
+    it afterwards where ``own``."""
     from dask.distributed import as_completed
 
-    own = engine is None
-    if own:
-        engine = DaskEngine(workers=workers, scheduler=scheduler, lp_threads=spec.lp_threads)
+    if not isinstance(engine, DaskEngine):  # started beside the camera's calibration: wait for it
+        t0 = time.perf_counter()
+        try:
+            engine = engine.result()
+        finally:
+            timings["cluster_wait"] = time.perf_counter() - t0
         timings["cluster_start"] = engine.start_seconds
     client = engine.client
     try:
@@ -410,6 +468,16 @@ def _run_dask(spec, camera_text, todo, folder, prog, *, workers, scheduler, stop
     finally:
         if own:
             engine.close()
+
+
+def _close_when_started(starting) -> None:
+    """Close a cluster whose start was under way when its sweep failed (its start's own error is
+    not the sweep's news)."""
+    try:
+        engine = starting.result()
+    except (OSError, RuntimeError, TimeoutError, ValueError):
+        return
+    engine.close()
 
 
 def _check_folder(folder: Path, spec: SweepSpec, resume: bool, force: bool) -> None:
@@ -440,40 +508,78 @@ def _check_folder(folder: Path, spec: SweepSpec, resume: bool, force: bool) -> N
                       force=True)
 
 
-def run_sweep(spec: SweepSpec, folder, *, engine: str = "serial", workers: int = 2, scheduler: str | None = None,
+def _say(quiet: bool, msg: str) -> None:
+    if not quiet:
+        import sys
+
+        print(msg, file=sys.stderr, flush=True)
+
+
+def run_sweep(spec: SweepSpec, folder, *, engine: str = "auto", workers: int = 2, scheduler: str | None = None,
               resume: bool = False, force: bool = False, quiet: bool = False, stop_after: int | None = None,
               write_results: bool = True, camera_text: str | None = None, dask_engine=None,
-              label: str = "sweep") -> dict:
-    """Run (or resume) the sweep into ``folder``; returns ``{engine, n_tasks, n_run, seconds, table}``.
-    ``stop_after``: run at most that many tasks now (tests; a sweep stopped so is resumable).
-    ``camera_text``: an already calibrated station camera (``.cameramodel`` text) to use;
-    ``dask_engine``: a :class:`DaskEngine` to run on (kept open), instead of starting one."""
+              label: str = "sweep", engine_tasks: int | None = None) -> dict:
+    """Run (or resume) the sweep into ``folder``; returns ``{engine, engine_reason, n_tasks, n_run,
+    seconds, table}``. ``engine``: ``serial``, ``dask`` or ``auto`` (:func:`choose_engine` on the
+    tasks left to run, or on ``engine_tasks`` where the caller runs several sweeps on one choice);
+    a ``dask`` sweep too small to gain says so on stderr. ``stop_after``: run at most that many
+    tasks now (tests; a sweep stopped so is resumable). ``camera_text``: an already calibrated
+    station camera (``.cameramodel`` text) to use; ``dask_engine``: a :class:`DaskEngine` to run on
+    (kept open), instead of starting one. A cluster this call starts itself starts in a thread
+    while the station camera is calibrated."""
     if spec.tol() is None:
         raise InputError("has no [tolerance] section, which arcal sweep needs to draw units", source=spec.headset.source,
                          field="tolerance")
-    if engine not in ("serial", "dask"):
-        raise InputError(f"unknown engine {engine!r} (serial or dask)", field="--engine")
+    if engine not in ENGINES:
+        raise InputError(f"unknown engine {engine!r} ({', '.join(ENGINES)})", field="--engine")
     os.environ.setdefault("LP_NUM_THREADS", str(spec.lp_threads))  # before this process's first GL context
     folder = Path(folder)
     _check_folder(folder, spec, resume, force)
     (folder / "tasks").mkdir(parents=True, exist_ok=True)
-    t0 = time.perf_counter()
-    cam_path = folder / "station.cameramodel"
-    if camera_text is not None:
-        if not cam_path.exists():
-            atomic_write_text(cam_path, camera_text, force=True)
-        camera_text = cam_path.read_text()
-    elif cam_path.exists():
-        camera_text = cam_path.read_text()
-    else:
-        if not quiet:
-            import sys
-
-            print("sweep: calibrating the station camera (once per sweep)", file=sys.stderr, flush=True)
-        camera_text = calibrate_sweep_camera(spec.station, folder, seed=spec.seed)
-    t_camera = time.perf_counter() - t0
     tasks = [(unit, user) for unit in range(spec.n_units) for user in range(spec.n_users)]
     todo = [t for t in tasks if not _task_path(folder, *t).exists()]
+    n_now = len(todo) if stop_after is None else min(stop_after, len(todo))
+    if dask_engine is not None:
+        engine, reason = "dask", "the Dask cluster given"
+    else:
+        choice, reason = choose_engine(n_now if engine_tasks is None else engine_tasks, rendered=spec.rendered,
+                                       workers=workers, scheduler=scheduler)
+        if engine == "auto":
+            engine = choice
+        elif engine == "dask" and choice == "serial" and n_now:
+            _say(quiet, f"sweep: --engine dask on {reason}; --engine serial (or auto) would likely finish sooner")
+            reason = "--engine dask"
+        else:
+            reason = f"--engine {engine}"
+    if n_now:
+        _say(quiet, f"{label}: {n_now} task{'s' if n_now != 1 else ''} on engine {engine} ({reason})")
+    own = engine == "dask" and dask_engine is None and n_now > 0
+    starting = None
+    if own:  # the cluster starts while the camera is calibrated (its processes mostly wait on imports)
+        from concurrent.futures import ThreadPoolExecutor
+
+        pool = ThreadPoolExecutor(1, thread_name_prefix="arcal-dask-start")
+        starting = pool.submit(DaskEngine, workers=workers, scheduler=scheduler, lp_threads=spec.lp_threads,
+                               station=spec.station)
+        pool.shutdown(wait=False)
+    try:
+        t0 = time.perf_counter()
+        cam_path = folder / "station.cameramodel"
+        if camera_text is not None:
+            if not cam_path.exists():
+                atomic_write_text(cam_path, camera_text, force=True)
+            camera_text = cam_path.read_text()
+        elif cam_path.exists():
+            camera_text = cam_path.read_text()
+        else:
+            _say(quiet, "sweep: calibrating the station camera (once per sweep)"
+                 + (f"; starting {workers} Dask workers meanwhile" if own and not scheduler else ""))
+            camera_text = calibrate_sweep_camera(spec.station, folder, seed=spec.seed)
+        t_camera = time.perf_counter() - t0
+    except BaseException:
+        if starting is not None:
+            _close_when_started(starting)
+        raise
     prog = _Progress(len(tasks), quiet, label)
     prog.done = len(tasks) - len(todo)
     t1 = time.perf_counter()
@@ -481,15 +587,15 @@ def run_sweep(spec: SweepSpec, folder, *, engine: str = "serial", workers: int =
     try:
         if engine == "serial":
             _run_serial(spec, camera_text, todo, folder, prog, stop_after, timings)
-        else:
-            _run_dask(spec, camera_text, todo, folder, prog, workers=workers, scheduler=scheduler,
-                      stop_after=stop_after, timings=timings, engine=dask_engine)
+        elif n_now:
+            _run_dask(spec, camera_text, todo, folder, prog, stop_after=stop_after, timings=timings,
+                      engine=starting if own else dask_engine, own=own)
     finally:
         prog.close()
     t_tasks = time.perf_counter() - t1
-    n_run = len(todo) if stop_after is None else min(stop_after, len(todo))
-    out = {"engine": engine, "n_tasks": len(tasks), "n_run": n_run, "n_resumed": len(tasks) - len(todo),
-           "seconds": {"camera": t_camera, "tasks": t_tasks, **timings}, "table": None}
+    out = {"engine": engine, "engine_reason": reason, "n_tasks": len(tasks), "n_run": n_now,
+           "n_resumed": len(tasks) - len(todo), "seconds": {"camera": t_camera, "tasks": t_tasks, **timings},
+           "table": None}
     if all(_task_path(folder, *t).exists() for t in tasks):
         out["table"] = collect(folder, tasks)
         if write_results:
