@@ -2,6 +2,7 @@
 projection, Kooima's construction from the screen's corners."""
 
 import math
+import zlib
 
 import cv2
 import numpy as np
@@ -14,7 +15,14 @@ from arcal.display import VirtualScreen, pitch_from_diagonal_fov
 from arcal.eye import EyeModel, no_parallax_point, solve_gaze
 from arcal.viewer import StereoViewer
 
-RNG = np.random.default_rng(20261214)
+RNG = None  # each test's own generator (the fixture below): its inputs do not depend on which tests ran before
+EPS = np.finfo(float).eps
+
+
+@pytest.fixture(autouse=True)
+def _rng(request):
+    global RNG
+    RNG = np.random.default_rng([20261214, zlib.crc32(request.node.name.encode())])
 
 
 def test_euler_is_scipys_intrinsic_yxz():
@@ -122,7 +130,9 @@ def test_screen_methods_broadcast_like_a_loop():
     for name in ("projection_3x4", "gl_view", "gl_projection", "intrinsics"):
         batch = getattr(scr, name)(E)
         loop = np.array([[getattr(scr, name)(e) for e in row] for row in E])
-        np.testing.assert_allclose(batch, loop, atol=0, rtol=0)
+        # the same formulas, vectorised differently (SIMD lanes against scalar calls): each entry
+        # within a few rounding steps of the matrix's largest (a dot product of 3 terms rounds 3 times)
+        np.testing.assert_allclose(batch, loop, rtol=0, atol=8 * EPS * np.abs(loop).max(), err_msg=name)
 
 
 def test_viewer_gaze_against_the_per_eye_closed_form():
@@ -132,8 +142,9 @@ def test_viewer_gaze_against_the_per_eye_closed_form():
     for i, e in enumerate(EYES):
         for k in range(len(P)):
             th, tv, n = solve_gaze(v.centers_m[i], P[k], v.models[i], e)
-            assert g[k, i, 0] == th and g[k, i, 1] == tv
-            np.testing.assert_array_equal(N[k, i], n)
+            # batch against one point: the same closed form, vectorised differently (a few ulp)
+            np.testing.assert_allclose(g[k, i], [th, tv], rtol=0, atol=16 * EPS)
+            np.testing.assert_allclose(N[k, i], n, rtol=0, atol=16 * EPS * np.abs(n).max())
 
 
 def test_trig_free_paths_equal_the_closed_form():
