@@ -9,6 +9,7 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -172,10 +173,15 @@ def test_a_signal_whose_raise_a_library_swallows_still_interrupts_the_command(tm
     enter = io.atomic_output_dir.__enter__
 
     def enter_then_a_swallowed_signal(self):
+        from arcal.errors import received_signal
+
         tmp = enter(self)
         try:
-            os.kill(os.getpid(), sig)
-            for _ in range(100):  # Python runs the handler at its next step here
+            # to the main thread itself (a process-wide kill may wake another thread, late under
+            # load); Python runs the handler at its next step, which the loop waits for
+            signal.pthread_kill(threading.main_thread().ident, sig)
+            deadline = time.monotonic() + 600
+            while received_signal() is None and time.monotonic() < deadline:
                 time.sleep(0.001)
         except BaseException:  # noqa: BLE001 - what a library that catches everything does
             pass
