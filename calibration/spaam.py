@@ -735,6 +735,30 @@ def fit_gc_eye(al: Alignments, screen: VirtualScreen, eye: str, model: EyeModel 
     return fit
 
 
+#: :func:`fit_gc_eye_nc` skips its fit where nc's 95 % half-width, predicted at the gc-eye
+#: solution, exceeds this many times :data:`NC_MAX_CI_HALF_WIDTH_M` (the fit would be refused; the
+#: margin covers the linearisation's error between that start and the fit's own solution).
+NC_PRECHECK_FACTOR = 2.0
+
+
+def _refuse_unconstrained_nc(resid, x0, n: int, why: str) -> None:
+    """Refuse, before any fit, alignments that leave nc unconstrained by far: the Gauss-Newton
+    half-width of nc at ``x0`` (the gc-eye centre, the model's nc) from a central-difference
+    Jacobian (8 residual evaluations; the bounded fit takes tens, and is then refused anyway)."""
+    try:
+        r0 = resid(x0)
+        steps = np.diag(np.full(4, 1e-6))  # metres: 1 um in C and nc, far above rounding, far below the geometry
+        J = np.column_stack([(resid(x0 + h) - resid(x0 - h)) / 2e-6 for h in steps])
+    except DegenerateError:
+        return  # the fit itself says what is wrong
+    cov = _scaled_inverse(J, r0)
+    half = math.inf if cov is None else 1.96 * math.sqrt(max(cov[3, 3], 0.0))
+    if half > NC_PRECHECK_FACTOR * NC_MAX_CI_HALF_WIDTH_M:
+        raise DegenerateError(
+            f"these alignments cannot constrain nc (95 % half-width {half * 1e3:.3g} mm at the gc-eye solution, "
+            f"more than {NC_MAX_CI_HALF_WIDTH_M * 1e3:g} mm): " + why)
+
+
 def fit_gc_eye_nc(al: Alignments, screen: VirtualScreen, eye: str, model: EyeModel | None = None, *,
                   loo: bool = True, refuse: bool = True, start_m=None) -> SpaamFit:
     """C and the user's own nc, nc kept within :data:`NC_BOUNDS_M` (0.1 to 20 mm) during the fit.
@@ -760,6 +784,8 @@ def fit_gc_eye_nc(al: Alignments, screen: VirtualScreen, eye: str, model: EyeMod
            "alignments made while fixating another point (columns fx_m, fy_m, fz_m)") if not al.gaze_held else (
            "the gaze-held alignments move the no-parallax point too little against the pixel noise; hold the gaze "
            "farther off (20 to 30 deg) or add alignments")
+    if refuse:
+        _refuse_unconstrained_nc(resid, x0, len(al), why)
     try:
         sol = least_squares(resid, x0, method="trf", bounds=([-np.inf] * 3 + [lo], [np.inf] * 3 + [hi]),
                             x_scale=np.full(4, 1e-3), xtol=1e-12, ftol=1e-12, gtol=1e-12)
@@ -865,7 +891,10 @@ def fit_auto(al: Alignments, *, screen: VirtualScreen | None = None, eye: str = 
             reasons[nm] = "not compared: needs the display (--display: a display.json or a reference session)"
     for nm in names:
         try:
-            fits[nm] = fit_model(nm, al, screen=screen, eye=eye, model=model)
+            if nm == "gc-eye-nc" and "gc-eye" in fits:  # from the gc-eye fit's centre, as it would start anyway
+                fits[nm] = fit_gc_eye_nc(al, screen, eye, model, start_m=fits["gc-eye"].eye_position_m)
+            else:
+                fits[nm] = fit_model(nm, al, screen=screen, eye=eye, model=model)
         except DegenerateError as exc:
             reasons[nm] = f"not compared: cannot be fitted: {exc}"
     scored = {k: f for k, f in fits.items() if f.loo_rms_px is not None and math.isfinite(f.loo_rms_px)}

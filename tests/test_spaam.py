@@ -119,6 +119,41 @@ def test_gc_eye_nc_with_gaze_held_alignments():
     assert f.nc_ci_m[1] - f.nc_ci_m[0] < 2e-3
 
 
+@pytest.mark.parametrize("gaze_held", [False, True])
+def test_the_nc_check_before_the_fit_refuses_only_what_the_fit_refuses(gaze_held, monkeypatch):
+    """fit_gc_eye_nc's pre-check (nc's half-width at the gc-eye solution) against the bounded fit's
+    own refusal, on seeded sessions of fixating and of gaze-held alignments at several noise levels
+    and sizes: it may let through what the fit then refuses, never the other way round."""
+    import calibration.spaam as sp
+
+    check = sp._refuse_unconstrained_nc
+    decided = {"pre-check": 0, "fit": 0, "accepted": 0}
+    rng = np.random.default_rng(41 + gaze_held)
+    for n, noise in [(8, 0.5), (20, 0.5), (20, 2.0), (60, 0.5), (60, 2.0)] * 2:
+        X = spread_points(VIEWER, DISPLAY, "left", n, [0.5, 0.7, 1.0], rng)
+        F = None
+        if gaze_held:
+            ecc = np.radians(rng.choice([-30, -20, 20, 30], size=n))
+            F = np.column_stack([0.6 * np.sin(ecc), np.zeros(n), -0.6 * np.cos(ecc)])
+        al = simulate_alignments(VIEWER, DISPLAY, "left", X, rng, noise_px=noise, F_m=F)
+        monkeypatch.setattr(sp, "_refuse_unconstrained_nc", check)
+        try:
+            fit_gc_eye_nc(al, DISPLAY.left, "left", USER.model, loo=False)
+            decided["accepted"] += 1
+            continue
+        except DegenerateError as exc:
+            by = "pre-check" if "at the gc-eye solution" in str(exc) else "fit"
+        decided[by] += 1
+        if by == "pre-check":  # the fit without the pre-check refuses these alignments too
+            monkeypatch.setattr(sp, "_refuse_unconstrained_nc", lambda *a: None)
+            with pytest.raises(DegenerateError, match="cannot constrain nc"):
+                fit_gc_eye_nc(al, DISPLAY.left, "left", USER.model, loo=False)
+    if gaze_held:
+        assert decided["accepted"] >= 4, decided  # the check lets well-constrained nc through
+    else:
+        assert decided["accepted"] == 0 and decided["pre-check"] >= 8, decided  # refused before any fit
+
+
 def test_auto_chooses_and_says_why():
     rng = np.random.default_rng(9)
     al = _session(rng)

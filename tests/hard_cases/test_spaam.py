@@ -205,13 +205,17 @@ def test_gc_eye_nc_is_bounded_and_says_what_cannot_be_constrained(capsys):
     rc, out, err = _run(capsys, ["calibrate", "spaam", str(ITOH / "1"), "--format", "itoh", "--rows-up",
                                  "--display", str(ITOH / "Base"), "--model", "gc-eye-nc"])
     assert rc == 2 and len(err.strip().splitlines()) == 1
-    assert "cannot constrain nc" in err and "bound" in err and "fixating another point" in err
+    # refused before the fit (nc's half-width at the gc-eye solution) or by it (nc at a bound of its range)
+    assert "cannot constrain nc" in err and ("bound" in err or "half-width" in err) and "fixating another point" in err
     assert "fixation point at the eye" not in err
     al, _ = _itoh("1", rows_up=True)
     base, _ = _itoh("Base", rows_up=True)
     scr = screen_from_projection(fit_full(base, loo=False).P, width_px=1280, height_px=1024, distance_m=2.0)
     f = fit_gc_eye_nc(al, scr, "left", EyeModel(), refuse=False, loo=False)
     assert 0.1e-3 <= f.nc_m <= 20e-3  # kept in its range
+    # the fit itself, where the check before it is skipped, refuses these alignments too
+    lo, hi = f.nc_ci_m
+    assert f.nc_m <= 0.1e-3 * 1.001 or f.nc_m >= 20e-3 * 0.999 or (hi - lo) / 2 > 2e-3 or lo <= 0
 
 
 def test_one_line_errors_for_degenerate_spaam_input(tmp_path, capsys):
