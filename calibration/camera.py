@@ -337,6 +337,112 @@ def _uncertainty(model, size_px, distance_m):
     return q, np.asarray(sd)
 
 
+#: mrcal's robust loss for the transform between two models' cameras: Huber on the angular residual,
+#: with f_scale = (5 deg)^2 (``mrcal.implied_Rt10__from_unprojections``)
+_IMPLIED_F_SCALE = (5.0 * math.pi / 180.0) ** 2
+
+
+def _implied_Rt10(p0, v1, weights, atinfinity: bool, *, max_iter: int = 100):
+    """The transform from camera 0 to camera 1 that two models imply: mrcal's
+    ``implied_Rt10__from_unprojections`` (the same residual, weights and Huber loss), solved by
+    iteratively reweighted Gauss-Newton with step halving, without scipy.optimize (0.5 s to import
+    for this one fit). ``p0``: (N, 3) camera-0 points; ``v1``: (N, 3) unit camera-1 vectors of the
+    same pixels; ``weights``: (N,). mrcal starts its solver from a random 1e-5 and stops at scipy's
+    default tolerances; this starts from zero and runs to convergence, so it lands on the same
+    minimum (its cost no higher: tested) and does not vary from run to run."""
+    import mrcal
+
+    p0 = np.array(p0, float)
+    v1 = np.array(v1, float)
+    w = np.array(weights, float)
+    w[~np.isfinite(w)] = 0.0
+    for a in (p0, v1):
+        bad = ~np.isfinite(a)
+        a[bad] = 0.0
+        w[bad.any(axis=-1)] = 0.0
+    keep = w != 0  # (a point without weight adds nothing to the cost; mrcal's zeroed points are 0/0 at rt = 0)
+    if np.count_nonzero(keep) < 3:
+        raise ValueError("too few points with a usable weight to fit the implied transform")
+    p0, v1, w = p0[keep], v1[keep], w[keep]
+
+    def residual(x, jac: bool):
+        if atinfinity:
+            rp0, drp0_dr, _ = mrcal.rotate_point_r(x, p0, get_gradients=True)
+            inner = np.einsum("ij,ij->i", rp0, v1)
+            f = 2.0 * (1.0 - inner) * w
+            if not jac:
+                return f, None
+            return f, -2.0 * np.einsum("ij,ijk->ik", v1, drp0_dr) * w[:, None]
+        rtp0, drtp0_drt, _ = mrcal.transform_point_rt(x, p0, get_gradients=True)
+        mag = np.linalg.norm(rtp0, axis=-1)
+        inner = np.einsum("ij,ij->i", rtp0, v1)
+        f = 2.0 * (1.0 - inner / mag) * w
+        if not jac:
+            return f, None
+        dmag = np.einsum("ij,ijk->ik", rtp0, drtp0_drt) / mag[:, None]
+        dinner = np.einsum("ij,ijk->ik", v1, drtp0_drt)
+        J = 2.0 * (inner[:, None] * dmag - mag[:, None] * dinner) / (mag * mag)[:, None] * w[:, None]
+        return f, J
+
+    fs2 = _IMPLIED_F_SCALE ** 2
+
+    def cost(f):  # scipy's: 0.5 * sum(f_scale^2 * rho(f^2 / f_scale^2)), Huber's rho
+        z = f * f / fs2
+        return 0.5 * fs2 * float(np.sum(np.where(z <= 1.0, z, 2.0 * np.sqrt(z) - 1.0)))
+
+    x = np.zeros(3 if atinfinity else 6)
+    f, J = residual(x, True)
+    c = cost(f)
+    for _ in range(max_iter):
+        z = f * f / fs2
+        rw = np.where(z <= 1.0, 1.0, 1.0 / np.sqrt(np.maximum(z, 1.0)))  # Huber's IRLS weights
+        JW = J * rw[:, None]
+        step = np.linalg.lstsq(JW.T @ J, -(JW.T @ f), rcond=None)[0]
+        for _halving in range(30):
+            f_new, _ = residual(x + step, False)
+            c_new = cost(f_new)
+            if c_new <= c:
+                break
+            step = step / 2
+        else:
+            break  # no step lowers the cost: at the minimum
+        x = x + step
+        done = c - c_new <= 1e-15 * c or np.max(np.abs(step)) <= 1e-15 * max(1.0, float(np.max(np.abs(x))))
+        f, J = residual(x, True)
+        c = c_new
+        if done:
+            break
+    if atinfinity:
+        Rt = np.zeros((4, 3))
+        Rt[:3, :] = mrcal.R_from_r(x)
+        return Rt
+    return mrcal.Rt_from_rt(x)
+
+
+def _projection_diff(models, size_px, gw: int, gh: int, distance_m: float):
+    """mrcal's ``projection_diff`` of two models with their uncertainties (its defaults: the whole
+    imager, each point weighted by 1 / (sd0 sd1)^2), the implied transform fitted by
+    :func:`_implied_Rt10`. Returns (difference (N,), camera-0 pixels (N, 2), sd0 (N,)): sd0 is
+    model 0's worst-direction projection uncertainty on those pixels, which the caller reuses."""
+    import mrcal
+
+    W, H = size_px
+    atinf = not math.isfinite(distance_m)
+    d = 1.0 if atinf else distance_m
+    lens = [m.intrinsics()[0] for m in models]
+    intr = [m.intrinsics()[1] for m in models]
+    v, q0 = mrcal.sample_imager_unproject(gw, gh, W, H, lens, intr, normalize=True)
+    unc = [np.asarray(mrcal.projection_uncertainty(v[i] * d, model=models[i], atinfinity=atinf,
+                                                   what="worstdirection-stdev")) for i in range(2)]
+    weights = 1.0 / (unc[0] * unc[1])
+    weights *= weights
+    p0 = (v[0] * d).reshape(-1, 3)
+    Rt10 = _implied_Rt10(p0, v[1].reshape(-1, 3), weights.ravel(), atinf)
+    q1 = mrcal.project(mrcal.transform_point_Rt(Rt10, p0), lens[1], intr[1])
+    q0 = np.asarray(q0).reshape(-1, 2)
+    return np.linalg.norm(q1 - q0, axis=-1), q0, unc[0].ravel()
+
+
 def _cross_validate(obs0, spacing_m, size_px, lensmodel, focal_px, warp, distance_m, regularize):
     import mrcal
 
@@ -352,17 +458,13 @@ def _cross_validate(obs0, spacing_m, size_px, lensmodel, focal_px, warp, distanc
     W, H = size_px
     gw = 16
     gh = max(2, int(round(gw * H / W)))
-    kw = {} if not math.isfinite(distance_m) else {"distance": distance_m}
-    difflen, _, q0, _ = mrcal.projection_diff(models, gridn_width=gw, gridn_height=gh, use_uncertainties=True, **kw)
-    q0 = np.asarray(q0).reshape(-1, 2)
-    difflen = np.asarray(difflen).ravel()
-    sds = []
-    for m in models:
-        v = mrcal.unproject(q0, *models[0].intrinsics(), normalize=True)
-        atinf = not math.isfinite(distance_m)
-        sds.append(np.asarray(mrcal.projection_uncertainty(v if atinf else v * distance_m, model=m, atinfinity=atinf,
-                                                           what="worstdirection-stdev")).ravel())
-    s = sds[0] + sds[1]
+    difflen, q0, sd0 = _projection_diff(models, (W, H), gw, gh, distance_m)
+    # each half's uncertainty on camera 0's rays of the grid (model 0's is the diff's own weight)
+    v = mrcal.unproject(q0, *models[0].intrinsics(), normalize=True)
+    atinf = not math.isfinite(distance_m)
+    sd1 = np.asarray(mrcal.projection_uncertainty(v if atinf else v * distance_m, model=models[1], atinfinity=atinf,
+                                                  what="worstdirection-stdev")).ravel()
+    s = sd0 + sd1
     ok = np.isfinite(difflen) & np.isfinite(s)
     return {"images": [h.tolist() for h in halves], "distance_m": distance_m,
             "difference_median_px": float(np.median(difflen[ok])), "difference_max_px": float(np.max(difflen[ok])),
@@ -454,7 +556,8 @@ def calibrate_observations(observations, spacing_m: float, size_px, *, lensmodel
                     model = mrcal.cameramodel(optimization_inputs=inputs, icam_intrinsics=0)
                     solve_from = "OpenCV's result"
         if ocv is not None:
-            m_all = _opencv(obs0, board_xyz, seen, (W, H), lensmodel)
+            # on every detected point: the same call as on the inliers where no point is an outlier
+            m_all = ocv if np.array_equal(inl, seen) else _opencv(obs0, board_xyz, seen, (W, H), lensmodel)
             ocv["rms_per_point_all_points_px"] = m_all["rms_per_point_px"]
             ocv["n_points_all"] = m_all["n_points"]
             ocv["rms_px"] = ocv["rms_per_point_px"]

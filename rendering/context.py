@@ -33,7 +33,7 @@ import numpy as np
 from arcal.conventions import T_GL_CV
 from arcal.errors import ArcalError
 
-__all__ = ["Renderer", "get_renderer", "pose_gl_from_cv", "BACKENDS"]
+__all__ = ["Renderer", "get_renderer", "pose_gl_from_cv", "preload_gl", "BACKENDS"]
 
 BACKENDS = ("egl", "osmesa")
 #: Framebuffers kept for sizes other than the current one (count, total pixels: ~40 bytes each with
@@ -60,6 +60,21 @@ def _select_backend(backend: str) -> None:
         raise RenderingUnavailable(f"OpenGL was imported with PYOPENGL_PLATFORM={current!r} before arcal chose {backend!r}")
     os.environ["PYOPENGL_PLATFORM"] = backend
     _BACKEND = backend
+
+
+def preload_gl() -> bool:
+    """Load PyOpenGL ahead of the first render (the command line does so for the commands that
+    render, before it installs its signal handlers: the GL libraries may reset signal dispositions
+    while they load), with ``PYOPENGL_PLATFORM=egl`` set first where it is unset. A platform the
+    environment names otherwise is left to :class:`Renderer` to judge. Whether OpenGL was loaded."""
+    if os.environ.get("PYOPENGL_PLATFORM", "egl") != "egl":
+        return False
+    os.environ["PYOPENGL_PLATFORM"] = "egl"
+    try:
+        import OpenGL.GL  # noqa: F401
+    except ImportError:
+        return False  # the render itself says what is missing
+    return True
 
 
 def pose_gl_from_cv(R_head_cv, t_head_m) -> np.ndarray:

@@ -56,6 +56,11 @@ def cmd_bench(args) -> int:
             verdict = f"{'met' if r['meets_target'] else 'missed'}: {r['speed_up']:.2f}x (target {r['target_speed_up']}x)"
         if "speed_ratio" in r and r.get("meets_target"):
             verdict = f"met ({r['speed_ratio']:.0f}x)"
+        if "ratio_to_opencv_script" in r:
+            verdict = (f"{'met' if r['meets_target'] else 'missed'}: {r['ratio_to_opencv_script']:.2f}x the OpenCV "
+                       f"script's CPU s (target {r['target_ratio']:g}x)")
+        if "skipped" in r:
+            verdict = f"skipped: {r['skipped']}"
         err = r["error"]
         rows.append([r["task"], r["method"], _fmt_s(r["seconds"]), "-" if err is None or not math.isfinite(err)
                      else f"{err:.3g}", r["error_unit"], r["n"], _fmt_s(t) if t else "", verdict])

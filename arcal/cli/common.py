@@ -5,14 +5,16 @@ from __future__ import annotations
 import json
 import math
 import sys
+from typing import TYPE_CHECKING
 
 from arcal import limits
-from arcal.conventions import DEFAULT_IPD_M
 from arcal.errors import InputError, UnitError
-from arcal.eye import EyeModel
 from arcal.io import to_jsonable
 from arcal.units import parse_angles_rad, parse_distance_m, parse_length_m, parse_lengths_m, parse_vector_m
-from arcal.viewer import StereoViewer
+
+if TYPE_CHECKING:  # imported where they are built: every command's flags come from this module, few build a viewer
+    from arcal.eye import EyeModel
+    from arcal.viewer import StereoViewer
 
 __all__ = ["add_eye_flags", "viewer_from_args", "emit", "flag_length", "flag_lengths", "flag_distance", "flag_point",
            "format_table"]
@@ -67,6 +69,8 @@ def add_eye_flags(p, *, ipd=True):
 
 
 def _model(nc_text, alpha_text, gaze_axis, nc_flag, alpha_flag) -> EyeModel:
+    from arcal.eye import EyeModel
+
     nc = limits.NC_M.check(flag_length(nc_flag)(nc_text), field=nc_flag)
     a_n, a_i = flag_angles(alpha_flag)(alpha_text)
     limits.ALPHA_RAD.check_all([a_n, a_i], field=alpha_flag)
@@ -74,6 +78,9 @@ def _model(nc_text, alpha_text, gaze_axis, nc_flag, alpha_flag) -> EyeModel:
 
 
 def viewer_from_args(args) -> StereoViewer:
+    from arcal.conventions import DEFAULT_IPD_M
+    from arcal.viewer import StereoViewer
+
     ipd = flag_length("--ipd")(args.ipd) if hasattr(args, "ipd") else DEFAULT_IPD_M
     limits.IPD_M.check(ipd, field="--ipd")
     left = _model(args.nc, args.alpha, args.gaze_axis, "--nc", "--alpha")

@@ -36,26 +36,50 @@ class _Parser(argparse.ArgumentParser):
         raise ArcalError(f"{where + ': ' if where else ''}{message}{hint}")
 
 
-def build_parser() -> argparse.ArgumentParser:
-    from arcal.cli import bench, calibrate, demo, evaluate, export, gaze, predict, psychophysics
+#: each command and the module of :mod:`arcal.cli` that registers it, in the order ``--help`` lists them
+_COMMANDS = {"predict": "predict", "calibrate": "calibrate", "station": "calibrate", "evaluate": "evaluate",
+             "noparallax": "psychophysics", "study": "psychophysics", "demo": "demo", "score": "demo",
+             "bench": "bench", "gaze": "gaze", "export": "export", "sweep": "sweep"}
+
+
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """The ``arcal`` parser: every command, or with ``command`` (a name of :data:`_COMMANDS`) only
+    the commands its module registers, which parse that command's arguments the same way; a command
+    line names one command, and the other modules (and what they import) need not be loaded."""
+    import importlib
 
     parser = _Parser(prog="arcal", description="Calibrate optical see-through AR headsets and score alignment.")
     parser.add_argument("--debug", action="store_true", help="show tracebacks of errors")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     sub.required = True
-    for module in (predict, calibrate, evaluate, psychophysics, demo, bench, gaze, export):
-        module.register(sub)
-    from arcal.cli import sweep
-
-    sweep.register(sub)
+    names = [_COMMANDS[command]] if command in _COMMANDS else list(dict.fromkeys(_COMMANDS.values()))
+    for name in names:
+        importlib.import_module(f"arcal.cli.{name}").register(sub)
     return parser
 
 
-def _add_version(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
-    from arcal.calfile import tool_version
+def _command_word(argv) -> str | None:
+    """The command a command line names: its first word that is not an option of ``arcal`` itself
+    (``--debug``; ``-h``, ``--version`` and anything else leave the whole parser to judge)."""
+    for a in argv:
+        if a == "--debug":
+            continue
+        return a if a in _COMMANDS else None
+    return None
 
-    parser.add_argument("--version", action="version", version=f"arcal {tool_version()}",
-                        help="print arcal's version and exit")
+
+class _Version(argparse._VersionAction):
+    """``--version``: arcal's version, read (from the installed metadata) only when asked."""
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        from arcal.calfile import tool_version
+
+        self.version = f"arcal {tool_version()}"
+        super().__call__(parser, namespace, values, option_string)
+
+
+def _add_version(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    parser.add_argument("--version", action=_Version, help="print arcal's version and exit")
     return parser
 
 
@@ -188,23 +212,31 @@ def _install_signal_handlers() -> dict:
     return old
 
 
-def _preload_native(command: str | None) -> None:
-    """Import the native libraries a command will load before the signal handlers are installed:
-    a C library may reset signal dispositions while it loads, and arcal's handlers must survive it."""
-    import importlib
-    import os
+#: the commands that render (pyrender through OpenGL): only these load OpenGL ahead of the command
+_RENDERING = {("station", "simulate"), ("demo", None), ("score", None), ("bench", None)}
+#: the commands that use OpenCV and mrcal (cheap to load, and loaded by the command anyway)
+_NATIVE = {"calibrate", "station", "demo", "score", "bench"}
 
-    if command not in ("calibrate", "station", "demo", "score", "bench"):
+
+def _preload_native(command: str | None, what: str | None = None) -> None:
+    """Import the native libraries a command will load before the signal handlers are installed:
+    a C library may reset signal dispositions while it loads, and arcal's handlers must survive it.
+    OpenGL only for the commands that render (:data:`_RENDERING`; camera, display and SPAAM
+    calibration never touch it), through :func:`rendering.context.preload_gl`, which sets
+    ``PYOPENGL_PLATFORM`` first."""
+    import importlib
+
+    if command not in _NATIVE:
         return
-    names = ["cv2", "mrcal"]
-    if os.environ.get("PYOPENGL_PLATFORM", "egl") == "egl":
-        os.environ["PYOPENGL_PLATFORM"] = "egl"
-        names.append("OpenGL.GL")
-    for name in names:
+    for name in ("cv2", "mrcal"):
         try:
             importlib.import_module(name)
         except ImportError:
             pass  # the command itself says what is missing
+    if (command, what if command == "station" else None) in _RENDERING:
+        from rendering.context import preload_gl
+
+        preload_gl()
 
 
 # -- warnings -----------------------------------------------------------------------------------------
@@ -276,9 +308,9 @@ def _main(argv, *, exit_on_signal_after: bool) -> int:
 def _run(argv, debug: bool) -> int:
     global _PARSER
     try:
-        _PARSER = _add_version(build_parser())
+        _PARSER = _add_version(build_parser(_command_word(argv)))
         args = _PARSER.parse_args(argv)
-        _preload_native(getattr(args, "command", None))
+        _preload_native(getattr(args, "command", None), getattr(args, "what", None))
         _install_signal_handlers()  # again, after the native imports
         rc = int(args.func(args) or 0)
         raise_if_signalled()  # a signal whose raise a library swallowed: not a success

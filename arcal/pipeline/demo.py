@@ -62,25 +62,16 @@ def _score_into(folder: Path, *, headset, user, calibration, modes, depths_m, tr
     t0 = time.perf_counter()
     configs = _configs(headset, user, calibration, modes, tracker, ipd_setting_m, seed, tuning_noise_arcmin)
     timings["render_configs"] = time.perf_counter() - t0
-    import threading
-
     made = {}
-    # the verdict's scipy.stats (0.3 s to import) loaded by a thread while this one renders and waits
-    # on OpenGL; joined before the report. Safe: nothing else imports here meanwhile but PIL's
-    # plugins (the scorer's thread), which share no module with scipy
-    preload = threading.Thread(target=_import_quietly, args=("scipy.stats",), name="arcal-preload", daemon=True)
 
     def plot_meanwhile(rows):  # the results plot, from the rows' (analytic) metrics, made in the helper
         from arcal.pipeline.report import results_plot
 
         made["plot"] = _submit(helper, results_plot, rows)
-        preload.start()
 
     t0 = time.perf_counter()
     ev = evaluate(configs, true_viewer=user.viewer(), true_display=headset.true_display(), depths_m=depths_m,
                   seed=seed, rendered=rendered, quiet=quiet, on_analytic=plot_meanwhile if helper is not None else None)
-    if preload.is_alive():
-        preload.join()
     timings["scoring"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     setup = _setup_dict(headset, user, ipd_setting_m, tracker)
@@ -116,16 +107,6 @@ def _score_into(folder: Path, *, headset, user, calibration, modes, depths_m, tr
         plots = _Fallback(made.get("plot"), lambda: results_plot(ev.records)).result
     return write_report(folder, ev, setup=setup, timings_s=timings, mode_notes={m: list(c.notes) for m, c in configs.items()},
                         extra=extra, quality=quality, plots=plots)
-
-
-def _import_quietly(name: str) -> None:
-    """Import ``name`` ahead of its use; a failure is left for the use to report."""
-    import importlib
-
-    try:
-        importlib.import_module(name)
-    except ImportError:
-        pass
 
 
 def _timed_quality(folder: Path, known: dict | None = None):

@@ -6,24 +6,58 @@ so. A depth passes when the upper end of every interval is within tolerance (eac
 misalignment in arcmin, the disparity error in JND), fails when a lower end is beyond it, and is
 marginal when an interval straddles the tolerance. The interval is the folded normal (|x| with x
 normal) around the measured value with the sd that the SPAAM eye-position uncertainty adds
-(first order; ``scipy.stats.foldnorm``); without that sd the interval is the point value and says
-so. A row that could not be scored is reported as such, never as a pass.
+(first order; its quantiles by :func:`folded_normal_ppf`); without that sd the interval is the point
+value and says so. A row that could not be scored is reported as such, never as a pass.
 """
 
 from __future__ import annotations
 
-__all__ = ["verdict", "folded_interval"]
+import math
+
+__all__ = ["verdict", "folded_interval", "folded_normal_ppf"]
 
 PASS, FAIL, MARGINAL, UNSCORED = "pass", "fail", "marginal", "not scored"
+
+
+def folded_normal_ppf(q: float, mean: float, sd: float) -> float:
+    """The ``q`` quantile of |x| for x ~ N(mean, sd²) (``scipy.stats.foldnorm.ppf(q, |mean| / sd,
+    scale=sd)``, without importing scipy.stats, 0.7 s, for a few quantiles): the root y >= 0 of the
+    folded normal's CDF, Phi(y - c) + Phi(y + c) - 1 = q with c = |mean| / sd, by bisection to the
+    last bit, times sd. Each tail is evaluated where it is small (erfc, no cancellation): the CDF as
+    Phi(y - c) - Q(y + c) for q <= 1/2, its complement Q(y - c) + Q(y + c) for q > 1/2."""
+    q, sd = float(q), float(sd)
+    if not 0.0 <= q <= 1.0 or not sd > 0 or not math.isfinite(sd):
+        raise ValueError(f"folded_normal_ppf: q = {q!r} must be in [0, 1] and sd = {sd!r} > 0")
+    c = abs(float(mean)) / sd
+    if q == 0.0:
+        return 0.0
+    if q == 1.0:
+        return math.inf
+    r2 = math.sqrt(2.0)
+    if q <= 0.5:
+        def below(y):  # CDF(y) < q
+            return 0.5 * math.erfc((c - y) / r2) - 0.5 * math.erfc((y + c) / r2) < q
+    else:
+        def below(y):  # 1 - CDF(y) > 1 - q
+            return 0.5 * math.erfc((y - c) / r2) + 0.5 * math.erfc((y + c) / r2) > 1.0 - q
+    lo, hi = 0.0, c + 40.0  # 1 - CDF(c + 40) < 1e-300
+    for _ in range(2000):
+        mid = 0.5 * (lo + hi)
+        if mid <= lo or mid >= hi:  # adjacent floats
+            break
+        if below(mid):
+            lo = mid
+        else:
+            hi = mid
+    return 0.5 * (lo + hi) * sd
 
 
 def folded_interval(value: float, sd: float | None, level: float = 0.95) -> tuple[float, float]:
     """Central ``level`` interval of |x| for x ~ N(value, sd²) (value >= 0, the measured magnitude)."""
     if sd is None or not sd > 0:
         return (float(value), float(value))
-    from scipy.stats import foldnorm
-
-    lo, hi = foldnorm.ppf([(1 - level) / 2, (1 + level) / 2], abs(value) / sd, scale=sd)
+    lo = folded_normal_ppf((1 - level) / 2, value, sd)
+    hi = folded_normal_ppf((1 + level) / 2, value, sd)
     return (float(lo), float(hi))
 
 
