@@ -5,13 +5,24 @@ The matrices are those of :meth:`arcal.display.VirtualScreen.gl_view` / ``gl_pro
 
 - :meth:`GCUpdater.update_batch`: many frames, stored as ``dtype`` (default float32, what OpenGL
   takes) in ``(n, 2, 4, 4)`` arrays (frame, eye, row, column), or into arrays given as ``out``; by
-  the compiled kernel of :mod:`arcal.gc_kernel` (one pass, no temporaries), or with
-  ``engine="numpy"`` in cache-sized chunks of numpy. For a fixed screen every entry of both matrices is affine in the eye point
-  (the view's translation is ``-M^T N``; Kooima's ``d/hw``, ``d/hh``, ``-fx/hw``, ``fy/hh`` are
-  affine in N because d and the foot (fx, fy) are), so a frame is ``A + (N - C) B``: one small
-  matrix product per chunk, with A (32,) and B (3, 32) taken from those broadcasting methods at C
-  and C + 1 cm steps (exact for an affine map up to rounding; tests hold the result to the
-  methods at 1e-12);
+  the compiled kernels of :mod:`arcal.gc_kernel` (one pass, no temporaries), or with
+  ``engine="numpy"`` in cache-sized chunks of numpy. For a fixed screen every entry of both
+  matrices is affine in the eye point (the view's translation is ``-M^T N``; Kooima's ``d/hw``,
+  ``d/hh``, ``-fx/hw``, ``fy/hh`` are affine in N because d and the foot (fx, fy) are), so a frame
+  is ``A + (N - C) B``, with A (32,) and B (3, 32) taken from those broadcasting methods at C and
+  C + 1 cm steps (exact for an affine map up to rounding; tests hold the result to the methods at
+  a few float64 ulps). Only the 7 entries of :data:`MOVING` change from frame to frame: the view's
+  translation t, and four projection entries, each affine in one entry of t
+  (:data:`PROJECTION_FROM`); the other 25 are copied from A.
+
+  The gaze comes as angles (``gaze_rad``, ``[theta_h, theta_v]`` per eye) or as each eye's
+  visual-axis direction (``gaze_dir``, :func:`arcal.conventions.gaze_direction`): ``N - C =
+  R(-theta_v, -theta_h, 0) n0`` needs only the cosines and sines of the two angles, and a
+  direction ``(sin th cos tv, -sin tv, -cos th cos tv)`` gives them with one square root and one
+  division, as :mod:`arcal.eye`'s closed forms do from a fixated point. Evaluating cos and sin was
+  most of the compiled kernel's time per frame; the direction form has no trigonometric function
+  in its loop and runs near the memory's write bandwidth, so a tracker or predictor that has the
+  gaze as a vector should hand it over as one;
 - :meth:`GCUpdater.update`: one frame of both eyes in plain Python floats (a numpy call costs more
   than the whole frame's arithmetic), each matrix as 16 floats in OpenGL's column-major order,
   ready for ``glUniformMatrix4fv``. Its arithmetic is the same closed form written out; tests hold it
@@ -37,6 +48,29 @@ __all__ = ["GCUpdater"]
 #: Frames per chunk of the batch path: the chunk's temporaries and output stay in the L2 cache
 #: (4096: 214 ns per frame of both eyes against 288 at 16384, one thread, 1e6 frames).
 CHUNK_FRAMES = 4096
+
+#: The entries that move with N, as positions in a frame's 32 (the view row-major 0-15, then the
+#: projection 16-31): the view's translation (0, 3), (1, 3), (2, 3), and the projection's (0, 0),
+#: (0, 2), (1, 1), (1, 2). The other 25 are the same in every frame.
+MOVING = (3, 7, 11, 16, 18, 21, 22)
+
+#: Each of the projection's moving entries is affine in one entry of the view's translation
+#: ``t = (-ax . N, ay . N, nz . N)`` (the screen's axes): P00 = d / hw and P11 = d / hh in the
+#: distance ``d = nz . c - t2`` to the screen's plane, P02 in the foot's x (``ax . N = -t0``), P12 in
+#: its y (``ay . N = t1``). Pairs (position in the projection, row-major; index into t), so the
+#: batch paths form these entries as ``alpha + beta t_m``: one multiply-add instead of a dot product.
+PROJECTION_FROM = ((0, 2), (2, 0), (5, 2), (6, 1))
+_TRANSLATION = list(MOVING[:3])
+_P_POS, _P_FROM = [pos for pos, _ in PROJECTION_FROM], [m for _, m in PROJECTION_FROM]
+
+#: Gaze directions with ``| |u|^2 - 1 | <=`` this are normalised by one Newton step,
+#: ``1 / |u| ~ 1.5 - |u|^2 / 2``, whose error ``3/8 (|u|^2 - 1)^2`` is then below 2^-53 (half an
+#: ulp of 1); longer or shorter ones by a square root.
+NORMALISE_BY_NEWTON = 2.0 ** -26
+
+#: The smallest ``u_x^2 + u_z^2`` of a gaze direction ``u`` accepted (the smallest normal float64):
+#: ``1 / |(u_x, u_z)|`` stays finite.
+MIN_HXZ2 = float(np.finfo(np.float64).tiny)
 
 #: ``engine="auto"`` takes the compiled kernel from this many frames on: below, loading it (import
 #: numba, the cached machine code: ~0.4 s once per process) costs more than numpy's ~0.2 us per frame.
@@ -77,16 +111,31 @@ class GCUpdater:
                                 e["screen"].gl_projection(pts, znear_m=n, zfar_m=f).reshape(4, 16)], axis=1)
             e["A"] = F[0]
             B = (F[1:] - F[0]) / h
-            # only 7 of the 32 entries move with N (the view's translation, P00, P11, P02, P12);
-            # the others are the same in every frame (their differences are exactly zero)
-            e["idx_v"] = np.flatnonzero(np.any(B[:, :16] != 0.0, axis=0))
-            e["idx_p"] = np.flatnonzero(np.any(B[:, 16:] != 0.0, axis=0))
-            e["Bv"], e["Bp"] = B[:, e["idx_v"]], B[:, 16 + e["idx_p"]]
+            # only 7 of the 32 entries move with N (MOVING); the others are the same in every frame
+            # (their differences are exactly zero)
+            moving = set(np.flatnonzero(np.any(B != 0.0, axis=0)).tolist())
+            if not moving <= set(MOVING):  # never, by the algebra above: a guard on the screen methods' layout
+                raise ArcalValueError(f"matrix entries {sorted(moving - set(MOVING))} move with the eye point; "
+                                      f"the batch kernels expect only those of {MOVING}")
             e["Av"], e["Ap"] = F[0, :16].reshape(4, 4), F[0, 16:].reshape(4, 4)
             e["n0_arr"] = np.asarray(e["n0"])
-            e["B"] = B  # the compiled kernel's: all 32 entries (exactly zero where one does not move)
-        self._kernel_consts = (np.array([e["n0_arr"] for e in self._eyes]), np.array([e["A"] for e in self._eyes]),
-                               np.array([e["B"] for e in self._eyes]))
+            e["At"], e["Bt"] = F[0, _TRANSLATION], B[:, _TRANSLATION]  # the view's translation
+            # the projection's moving entries as alpha + beta t_m: beta the least-squares ratio of the
+            # coefficient rows (parallel in exact arithmetic), alpha matching them at C
+            e["AL"], e["BE"] = np.empty(4), np.empty(4)
+            for q, (pos, m) in enumerate(PROJECTION_FROM):
+                bj, bm = B[:, 16 + pos], e["Bt"][:, m]
+                beta = float(bj @ bm / (bm @ bm))
+                if not np.abs(bj - beta * bm).max() <= 1e-9 * np.abs(bj).max():  # never, by the algebra above
+                    raise ArcalValueError(f"projection entry {pos} is not affine in the view's translation entry {m}")
+                e["BE"][q], e["AL"][q] = beta, F[0, 16 + pos] - beta * e["At"][m]
+        # the compiled kernels': the matrices at C as a template in each output dtype, and the moving
+        # entries' coefficients for both eyes
+        A2 = np.array([e["A"] for e in self._eyes])
+        self._kernel_n0 = np.array([e["n0_arr"] for e in self._eyes])
+        self._kernel_T = {np.dtype(np.float32): A2.astype(np.float32), np.dtype(np.float64): A2}
+        self._kernel_coef = tuple(np.ascontiguousarray(np.array([e[key] for e in self._eyes]))
+                                  for key in ("At", "Bt", "AL", "BE"))
 
     # -- one frame, plain floats ------------------------------------------------------------------
     def _eye(self, k, th, tv):
@@ -119,27 +168,53 @@ class GCUpdater:
         vr, pr = self._eye(1, th_right, tv_right)
         return vl, pl, vr, pr
 
-    # -- many frames, numpy -------------------------------------------------------------------------
-    def update_batch(self, gaze_rad, *, dtype=np.float32, out=None, threads: int = 2, engine: str = "auto"):
-        """``gaze_rad`` (n, 2, 2) ``[theta_h, theta_v]`` per eye -> views, projections (n, 2, 4, 4).
+    # -- many frames ------------------------------------------------------------------------------
+    def update_batch(self, gaze_rad=None, *, gaze_dir=None, dtype=np.float32, out=None, threads: int = 2,
+                     engine: str = "auto"):
+        """Many frames: the gaze of both eyes -> views, projections (n, 2, 4, 4).
+
+        The gaze, one of (exactly one is given):
+
+        ``gaze_rad`` (n, 2, 2)
+            ``[theta_h, theta_v]`` per eye, radians, finite and within (-pi, pi); the compiled
+            kernel evaluates the cosine and sine of both angles of every eye.
+        ``gaze_dir`` (n, 2, 3)
+            each eye's visual-axis direction in the headset frame, ``(sin th cos tv, -sin tv,
+            -cos th cos tv)`` for unit length (:func:`arcal.conventions.gaze_direction`; any other
+            length is normalised, unit ones cost least; float64, other dtypes are converted): the
+            cosines and sines follow with one square root and one division, and no trigonometric
+            function is evaluated, so this is the fast form for 1e6 frames and more. Each must be finite,
+            non-zero and point forward (z < 0: both gaze angles within 90 deg). A refused direction
+            raises :class:`~arcal.errors.ArcalValueError` naming the first one's frame and eye; the
+            output arrays may then be partly written.
 
         Computed in float64 and stored as ``dtype``; ``out=(views, projections)`` writes into given
         arrays (shape (n, 2, 4, 4)) instead, so a renderer can reuse its buffers. ``engine``:
         ``"compiled"`` (:mod:`arcal.gc_kernel`, one contiguous span of frames per thread),
         ``"numpy"`` (chunks of :data:`CHUNK_FRAMES`), or ``"auto"``: compiled from
-        :data:`COMPILED_MIN_FRAMES` frames on. The same numbers (float32: bit for bit; float64:
-        within 1e-15, the order of a dot product's rounding). Working memory beyond the outputs:
-        none (compiled), a few chunks' temporaries (numpy), whatever n. Non-contiguous ``out``
-        arrays take the screen methods' own path."""
+        :data:`COMPILED_MIN_FRAMES` frames on. Both engines form the same float64 products and differ
+        only in the order the 3-term sums of the moving entries are added (a few ulp of the
+        entry's size; float32 output: at most one float32 ulp apart, almost always equal). Working
+        memory beyond the outputs: none (compiled), a few chunks' temporaries (numpy), whatever n.
+        Non-contiguous ``out`` arrays take the screen methods' own path."""
         if engine not in ("auto", "compiled", "numpy"):
             raise ArcalValueError(f"unknown engine {engine!r} (auto, compiled or numpy)")
-        g = np.asarray(gaze_rad, float)
-        if g.ndim != 3 or g.shape[1:] != (2, 2):
-            raise ArcalValueError(f"gaze_rad must have shape (n, 2, 2), got {g.shape}")
+        if (gaze_rad is None) == (gaze_dir is None):
+            raise ArcalValueError("give the gaze as exactly one of gaze_rad (angles) or gaze_dir (directions)")
+        dirs = gaze_dir is not None
+        if dirs:
+            g = np.asarray(gaze_dir, float)
+            if g.ndim != 3 or g.shape[1:] != (2, 3):
+                raise ArcalValueError(f"gaze_dir must have shape (n, 2, 3), got {g.shape}")
+        else:
+            g = np.asarray(gaze_rad, float)
+            if g.ndim != 3 or g.shape[1:] != (2, 2):
+                raise ArcalValueError(f"gaze_rad must have shape (n, 2, 2), got {g.shape}")
+            lo, hi = (float(g.min()), float(g.max())) if g.size else (0.0, 0.0)  # no temporaries: NaN propagates
+            if not (math.isfinite(lo) and math.isfinite(hi)) or max(-lo, hi) >= math.pi:
+                raise ArcalValueError("gaze angles must be finite and lie within (-pi, pi)")
+            # directions are checked as they are read: by the kernel, or chunk by chunk
         n = g.shape[0]
-        lo, hi = (float(g.min()), float(g.max())) if g.size else (0.0, 0.0)  # no temporaries: NaN propagates
-        if not (math.isfinite(lo) and math.isfinite(hi)) or max(-lo, hi) >= math.pi:
-            raise ArcalValueError("gaze angles must be finite and lie within (-pi, pi)")
         if out is None:
             Vs = np.empty((n, 2, 4, 4), dtype)
             Ps = np.empty((n, 2, 4, 4), dtype)
@@ -155,20 +230,22 @@ class GCUpdater:
         if engine == "auto":
             engine = "compiled" if n >= COMPILED_MIN_FRAMES else "numpy"
         if engine == "compiled" and contiguous and n:
-            from arcal.gc_kernel import affine_gc_frames
+            from arcal.gc_kernel import affine_gc_frames, direction_gc_frames
 
-            g = np.ascontiguousarray(g)
-            n0, A, B = self._kernel_consts
-            Vf, Pf = Vs.reshape(n, 2, 16), Ps.reshape(n, 2, 16)
+            kernel = direction_gc_frames if dirs else affine_gc_frames
+            args = (np.ascontiguousarray(g), self._kernel_n0, self._kernel_T[Vs.dtype], *self._kernel_coef,
+                    Vs.reshape(n, 2, 16), Ps.reshape(n, 2, 16))
             nt = max(1, min(int(threads), n // 1024 or 1))
             bounds = [t * n // nt for t in range(nt + 1)]
             if nt == 1:
-                affine_gc_frames(g, n0, A, B, Vf, Pf, 0, n)
+                stops = [kernel(*args, 0, n)]
             else:
                 from concurrent.futures import ThreadPoolExecutor
 
                 with ThreadPoolExecutor(nt) as ex:  # the kernel releases the GIL
-                    list(ex.map(lambda t: affine_gc_frames(g, n0, A, B, Vf, Pf, bounds[t], bounds[t + 1]), range(nt)))
+                    stops = list(ex.map(lambda t: kernel(*args, bounds[t], bounds[t + 1]), range(nt)))
+            if any(s != b for s, b in zip(stops, bounds[1:])):
+                raise ArcalValueError(_refused_direction(g))
             return Vs, Ps
         bounds = list(range(0, n, CHUNK_FRAMES)) + [n]
         spans = list(zip(bounds[:-1], bounds[1:]))
@@ -181,31 +258,47 @@ class GCUpdater:
 
             def run(group):
                 for a, b in group:
-                    self._fill(g, Vs, Ps, a, b)
+                    self._fill(g, Vs, Ps, a, b, dirs)
 
             with ThreadPoolExecutor(threads) as ex:
                 list(ex.map(run, [grp for grp in groups if grp]))
         else:
             for a, b in spans:
-                self._fill(g, Vs, Ps, a, b)
+                self._fill(g, Vs, Ps, a, b, dirs)
         return Vs, Ps
 
-    def _fill(self, g, Vs, Ps, a, b):
+    def _fill(self, g, Vs, Ps, a, b, dirs=False):
+        if dirs:
+            cs = _direction_cos_sin(g[a:b])
+            if cs is None:
+                raise ArcalValueError(_refused_direction(g))
         if not (Vs.flags.c_contiguous and Ps.flags.c_contiguous):
+            if dirs:  # the reference path takes angles
+                cv, sv, ch, sh = cs
+                ga = np.stack([np.arctan2(sh, ch), np.arctan2(sv, cv)], -1)
+                return self._fill_reference(ga, Vs[a:b], Ps[a:b], 0, b - a)
             return self._fill_reference(g, Vs, Ps, a, b)
         n = Vs.shape[0]
         Vf, Pf = Vs.reshape(n, 2, 16), Ps.reshape(n, 2, 16)
         for k, e in enumerate(self._eyes):
-            D = apply_gaze_rotation(g[a:b, k, 0], g[a:b, k, 1], e["n0_arr"])  # N - C (Eq. 2)
+            if dirs:  # N - C (Eq. 2) from the cosines and sines, the kernels' arithmetic
+                cv, sv, ch, sh = (c[:, k] for c in cs)
+                x, y, z = e["n0"]
+                y1 = cv * y + sv * z
+                z1 = -sv * y + cv * z
+                D = np.stack([ch * x - sh * z1, y1, sh * x + ch * z1], -1)
+            else:
+                D = apply_gaze_rotation(g[a:b, k, 0], g[a:b, k, 1], e["n0_arr"])  # N - C (Eq. 2)
             Vs[a:b, k] = e["Av"]  # the constant entries (and the moving ones at C) ...
             Ps[a:b, k] = e["Ap"]
-            iv, ip = e["idx_v"], e["idx_p"]
             # ... then the moving entries, computed in float64 and rounded once
-            Vf[a:b, k, iv] = e["A"][iv] + D @ e["Bv"]
-            Pf[a:b, k, ip] = e["A"][16 + ip] + D @ e["Bp"]
+            t = e["At"] + D @ e["Bt"]
+            Vf[a:b, k, _TRANSLATION] = t
+            Pf[a:b, k, _P_POS] = e["AL"] + e["BE"] * t[:, _P_FROM]
 
     def _fill_reference(self, g, Vs, Ps, a, b):
-        """The batch path through the screen methods themselves (the affine kernel's oracle)."""
+        """The batch path through the screen methods themselves (the affine kernel's oracle); ``g``
+        gaze angles."""
         for k, e in enumerate(self._eyes):
             scr = e["screen"]
             N = no_parallax_point(np.asarray(e["C"]), g[a:b, k, 0], g[a:b, k, 1], e["model"], EYES[k])
@@ -216,3 +309,44 @@ class GCUpdater:
     def as_matrix(col_major16) -> np.ndarray:
         """16 column-major floats -> a (4, 4) array."""
         return np.array(col_major16, float).reshape(4, 4).T
+
+
+def _direction_ok(ux, uy, uz):
+    """The directions the kernels accept, and ``|u|^2``: forward, ``u_x^2 + u_z^2`` at least
+    :data:`MIN_HXZ2`, a finite length (NaN fails every comparison)."""
+    with np.errstate(over="ignore", invalid="ignore"):
+        h2 = ux * ux + uz * uz
+        r2 = h2 + uy * uy
+        return (uz < 0.0) & (h2 >= MIN_HXZ2) & (r2 < math.inf), h2, r2
+
+
+def _direction_cos_sin(u):
+    """``cos tv, sin tv, cos th, sin th`` (m, 2) each of gaze directions ``u`` (m, 2, 3), with the
+    compiled kernel's arithmetic; ``None`` where one is refused."""
+    ux, uy, uz = u[..., 0], u[..., 1], u[..., 2]
+    ok, h2, r2 = _direction_ok(ux, uy, uz)
+    if not ok.all():
+        return None
+    ir = np.where(np.abs(r2 - 1.0) <= NORMALISE_BY_NEWTON, 1.5 - 0.5 * r2, 1.0 / np.sqrt(r2))
+    h = np.sqrt(h2)
+    ih = 1.0 / h
+    return h * ir, -uy * ir, -uz * ih, ux * ih
+
+
+def _refused_direction(g) -> str:
+    """The message for the first refused gaze direction of ``g`` (n, 2, 3)."""
+    ok, _, r2 = _direction_ok(g[..., 0], g[..., 1], g[..., 2])
+    i, k = (int(x) for x in np.argwhere(~ok)[0])
+    u = g[i, k]
+    where = f"gaze_dir frame {i}, {EYES[k]} eye, ({u[0]:.6g}, {u[1]:.6g}, {u[2]:.6g})"
+    if not np.all(np.isfinite(u)):
+        why = "is not finite"
+    elif not np.any(u):
+        why = "is zero: a direction needs a length"
+    elif u[2] >= 0.0:
+        why = "does not point forward: z must be negative (straight ahead is -z; both gaze angles within 90 deg)"
+    elif not r2[i, k] < math.inf:
+        why = "is too long: its squared length overflows"
+    else:
+        why = f"is too close to vertical or too short: x^2 + z^2 must be at least {MIN_HXZ2:.3g}"
+    return f"{where} {why}"
