@@ -13,7 +13,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from arcal.conventions import RAD_TO_ARCMIN
 from arcal.errors import ArcalValueError, DegenerateError
 
 __all__ = [
@@ -113,11 +112,6 @@ class PinholeCamera:
     def directions(self, q_px) -> np.ndarray:
         """Unit rays (headset frame) through pixels (..., 2)."""
         return rays_from_pixels(self.K, self.R_head_cam, q_px)
-
-    @property
-    def arcmin_per_px(self) -> float:
-        """Angle of one pixel at the principal point (arcmin)."""
-        return RAD_TO_ARCMIN / self.K[0, 0]
 
 
 def plane_to_pixels_homography(origin_m, axis_u_m, axis_v_m, camera: PinholeCamera) -> np.ndarray:

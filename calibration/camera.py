@@ -138,10 +138,6 @@ class CameraCalibration:
     def rms_px(self) -> float:
         return self.rms_per_point_px
 
-    @property
-    def n_observations(self) -> int:
-        return self.n_images
-
     def as_dict(self) -> dict:
         lens, intr = self.model.intrinsics()
         return {

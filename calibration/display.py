@@ -81,13 +81,6 @@ class ScreenFit:
                                        "log_pitch_sd": self.intrinsics_sd[6], "distance_sd_m": self.intrinsics_distance_sd_m}
         return out
 
-    def draw_screens(self, n: int, rng) -> list[VirtualScreen]:
-        """``n`` screens drawn from the fit's covariance (for propagating it into what depends on it)."""
-        if self.covariance is None:
-            raise DegenerateError(f"{self.eye} eye: the screen fit has no covariance to draw from")
-        L = np.linalg.cholesky(self.covariance + 1e-30 * np.eye(7))
-        return [self.screen.perturbed(L @ z) for z in rng.standard_normal((n, 7))]
-
 
 def intrinsics_directions(cov) -> np.ndarray:
     """(n, m) one-sd steps along the principal directions of an intrinsics covariance (n, n): the

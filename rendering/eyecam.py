@@ -129,7 +129,7 @@ def sub_screen(screen: VirtualScreen, roi, s: int) -> VirtualScreen:
 def render_display_supersampled(card_scene: CardScene, screen: VirtualScreen, eye_point_m, roi, *,
                                 supersample: int = 4) -> np.ndarray:
     """The ``supersample``-times finer off-axis render (h*s, w*s, 3) uint8 from ``eye_point_m``
-    onto the part ``roi`` of ``screen`` (the OpenGL part of :func:`render_display_roi`)."""
+    onto the part ``roi`` of ``screen``; :func:`box_filter` by ``supersample`` gives the display pixels."""
     x0, y0, w, h = roi
     s = int(supersample)
     sub = sub_screen(screen, roi, s)
@@ -141,13 +141,6 @@ def render_display_supersampled(card_scene: CardScene, screen: VirtualScreen, ey
         return get_renderer().render(card_scene.overlay_scene, node, (w * s, h * s))
     finally:
         card_scene.overlay_scene.remove_node(node)
-
-
-def render_display_roi(card_scene: CardScene, screen: VirtualScreen, eye_point_m, roi, *, supersample: int = 4):
-    """The display pixels (h, w, 3) uint8 the renderer draws over ``roi``, box-filtered from a
-    ``supersample``-times finer off-axis render from ``eye_point_m`` onto ``screen``."""
-    return box_filter(render_display_supersampled(card_scene, screen, eye_point_m, roi, supersample=supersample),
-                      supersample)
 
 
 def box_filter(img, s: int) -> np.ndarray:

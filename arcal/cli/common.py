@@ -51,13 +51,6 @@ def flag_angles(flag):
     return _wrap(parse_angles_rad, flag)
 
 
-def check_range(value, lo, hi, *, field, unit_hint):
-    """Refuse implausible magnitudes with a hint at the unit that was probably meant."""
-    if not (lo <= value <= hi):
-        raise InputError(f"{value:g} m is implausible (expected {lo:g} to {hi:g} m); {unit_hint}", field=field)
-    return value
-
-
 def add_eye_flags(p, *, ipd=True):
     if ipd:
         p.add_argument("--ipd", default="64mm", help="no-parallax separation at straight-ahead gaze (default 64mm)")
