@@ -22,7 +22,7 @@ import numpy as np
 from arcal.display import VirtualScreen
 from arcal.errors import ArcalValueError, DegenerateError
 from arcal.eye import EyeModel
-from calibration.spaam import MODELS, Alignments, SpaamFit, fit_auto, fit_model, predict_px
+from calibration.spaam import MODELS, Alignments, SpaamFit, fit_auto, fit_model, model_names, predict_px, spaam_model
 
 __all__ = ["error_summary", "pixel_errors", "CalibratedEye", "held_out", "fit_sessions", "cross_session",
            "cross_summary", "select_cross_session", "cross_session_selected"]
@@ -58,7 +58,7 @@ class CalibratedEye:
     eye: str = "left"
 
     def predict_px(self, al: Alignments) -> np.ndarray:
-        if self.model in ("gc-eye", "gc-eye-nc"):
+        if spaam_model(self.model).gaze_contingent:
             if self.screen is None or self.eye_model is None or self.C_m is None:
                 raise ArcalValueError(f"a {self.model} calibration needs its screen, eye model and centre")
             fit = SpaamFit(self.model, self.P, self.C_m, 0.0, 0.0, 0, eye_model=self.eye_model, screen=self.screen,
@@ -135,7 +135,7 @@ def cross_session(sessions: dict[str, Alignments], model: str, *, screen=None, e
 
 
 def _candidates(screen) -> list[str]:
-    return ["full"] + (["eye", "gc-eye", "gc-eye-nc"] if screen is not None else [])
+    return list(model_names(display=screen is not None))
 
 
 def _choose(medians: dict, n_params: dict) -> str:
@@ -149,7 +149,7 @@ def _choose(medians: dict, n_params: dict) -> str:
     return best
 
 
-_N_PARAMS = {"full": 11, "eye": 3, "gc-eye": 3, "gc-eye-nc": 4}
+_N_PARAMS = {m: spaam_model(m).n_params for m in MODELS}
 
 
 def select_cross_session(sessions: dict[str, Alignments], *, screen=None, eye: str = "left",
@@ -172,7 +172,7 @@ def select_cross_session(sessions: dict[str, Alignments], *, screen=None, eye: s
         reasons[m] = (("chosen: " if m == best else "") + f"median cross-session RMS {v:.3f} px, worst "
                       f"{results[m]['max_px']:.3f} px over {results[m]['n_pairs']} train/test pairs")
     if screen is None:
-        for m in ("eye", "gc-eye", "gc-eye-nc"):
+        for m in model_names(needs_display=True):
             reasons[m] = "not compared: needs the display (--display: a display.json or a reference session)"
     listing = ", ".join(f"{m} {v:.3f} px" for m, v in sorted(ok.items(), key=lambda kv: kv[1]))
     reasons["compared"] = (f"compared {len(ok)} model{'s' if len(ok) > 1 else ''} by median cross-session RMS over "

@@ -44,6 +44,10 @@ from arcal.eye import EyeModel, solve_gaze
 
 __all__ = [
     "MODELS",
+    "SPAAM_MODELS",
+    "SpaamModel",
+    "spaam_model",
+    "model_names",
     "Alignments",
     "SpaamFit",
     "dlt",
@@ -70,11 +74,71 @@ __all__ = [
     "NC_BOUNDS_M",
 ]
 
-MODELS = ("full", "eye", "gc-eye", "gc-eye-nc")
-#: the fewest unique alignments each model takes: 6 would leave the full model's 11 parameters 1 degree
-#: of freedom, residuals near zero and an sd from one number (Itoh session 1's first 6: the eye 35 cm
-#: from the 20-alignment fit, 14 of its sd), so it takes 7.
-MIN_ALIGNMENTS = {"full": 7, "eye": 3, "gc-eye": 3, "gc-eye-nc": 4}
+
+@dataclass(frozen=True)
+class SpaamModel:
+    """One SPAAM model of the registry :data:`SPAAM_MODELS`: its name (the CLI's ``--model``, the
+    calibration file's ``model``), parameter count, the fewest unique alignments it takes, whether
+    it needs the measured display, whether it predicts through the centre of rotation and the eye
+    model (gaze-contingent: N moves with each fixation) rather than through its 3x4 P, and its fit
+    ``fit(al, screen, eye, eye_model, loo) -> SpaamFit``."""
+
+    name: str
+    n_params: int
+    min_alignments: int
+    needs_display: bool
+    gaze_contingent: bool
+    fit: object = field(repr=False, compare=False)
+
+
+def _registered_fit(name):
+    """The registry's fit of ``name``, looked up when called (the fits are defined below)."""
+    def fit(al, screen, eye, eye_model, loo):
+        if name == "full":
+            return fit_full(al, loo=loo)
+        if name == "eye":
+            return fit_eye(al, screen, loo=loo)
+        if name == "gc-eye":
+            return fit_gc_eye(al, screen, eye, eye_model, loo=loo)
+        return fit_gc_eye_nc(al, screen, eye, eye_model, loo=loo)
+    return fit
+
+
+#: Every SPAAM model, from the one that needs least (no display) to the most parameters given the
+#: display; ``fit_auto``, the CLI's ``--model`` and :mod:`calibration.evaluate` read this. The full
+#: model's 7 alignments: 6 would leave its 11 parameters 1 degree of freedom, residuals near zero and
+#: an sd from one number (Itoh session 1's first 6: the eye 35 cm from the 20-alignment fit, 14 of its
+#: sd).
+SPAAM_MODELS = (
+    SpaamModel("full", 11, 7, needs_display=False, gaze_contingent=False, fit=_registered_fit("full")),
+    SpaamModel("eye", 3, 3, needs_display=True, gaze_contingent=False, fit=_registered_fit("eye")),
+    SpaamModel("gc-eye", 3, 3, needs_display=True, gaze_contingent=True, fit=_registered_fit("gc-eye")),
+    SpaamModel("gc-eye-nc", 4, 4, needs_display=True, gaze_contingent=True, fit=_registered_fit("gc-eye-nc")),
+)
+MODELS = tuple(m.name for m in SPAAM_MODELS)
+MIN_ALIGNMENTS = {m.name: m.min_alignments for m in SPAAM_MODELS}
+_BY_NAME = {m.name: m for m in SPAAM_MODELS}
+#: names a fit may carry for a registered model: ``full-dlt`` is the full model's DLT unrefined
+#: (``fit_full(refine=False)``)
+_VARIANTS = {"full-dlt": "full"}
+
+
+def spaam_model(name: str) -> SpaamModel:
+    """The registry's record of ``name`` (ArcalValueError naming the choices otherwise)."""
+    try:
+        return _BY_NAME[_VARIANTS.get(name, name)]
+    except (KeyError, TypeError):
+        raise ArcalValueError(f"unknown SPAAM model {name!r}; choose from {', '.join(MODELS + ('auto',))}") from None
+
+
+def model_names(*, display: bool = True, needs_display: bool | None = None, gaze_contingent: bool | None = None) -> tuple:
+    """Names of the registered models, in registry order: those usable with (``display``) or
+    without the display, optionally only those that need it or not, or are gaze-contingent or not."""
+    return tuple(m.name for m in SPAAM_MODELS
+                 if (display or not m.needs_display)
+                 and (needs_display is None or m.needs_display == needs_display)
+                 and (gaze_contingent is None or m.gaze_contingent == gaze_contingent))
+
 #: nc counts as constrained only if its 95 % interval is narrower than this (metres).
 NC_MAX_CI_HALF_WIDTH_M = 2.0e-3
 #: the range nc is kept in during the gc-eye-nc fit (metres): an eye's nc is a few millimetres.
@@ -692,7 +756,7 @@ def _gc_predict(C, al: Alignments, screen: VirtualScreen, model: EyeModel, eye: 
 def predict_px(fit: SpaamFit, al: Alignments) -> np.ndarray:
     """Where ``fit`` puts each alignment's point on the screen (n, 2) OpenCV pixels: through its P
     for the full and eye models; through C, the eye model and the fixation for the gc models."""
-    if fit.model in ("gc-eye", "gc-eye-nc"):
+    if spaam_model(fit.model).gaze_contingent:
         m = replace(fit.eye_model, nc_m=fit.nc_m) if fit.nc_m is not None else fit.eye_model
         return _gc_predict(fit.eye_position_m, al, fit.screen, m, fit.eye)
     return _project(fit.P, al.X_m)
@@ -851,7 +915,7 @@ def rotation_center_estimate(fit: SpaamFit, model: EyeModel, eye: str) -> np.nda
     eye model, ``C = E - (n0x, n0y, 0)``; the IPD then follows from ``N(0) = C + n0``. (Without this
     the IPD comes out about ``2 nc sin(alpha)`` = 1.3 mm too wide: DESIGN.md.)
     """
-    if fit.model in ("gc-eye", "gc-eye-nc"):
+    if spaam_model(fit.model).gaze_contingent:
         return np.array(fit.eye_position_m)
     n0 = model.offset_straight_m(eye)
     return fit.eye_position_m - np.array([n0[0], n0[1], 0.0])
@@ -865,17 +929,10 @@ def ipd_from_fits(fits: dict, model: EyeModel) -> float:
 
 def fit_model(name: str, al: Alignments, *, screen: VirtualScreen | None = None, eye: str = "left",
               model: EyeModel | None = None, loo: bool = True) -> SpaamFit:
-    if name not in MODELS:
-        raise ArcalValueError(f"unknown SPAAM model {name!r}; choose from {', '.join(MODELS + ('auto',))}")
-    if name == "full":
-        return fit_full(al, loo=loo)
-    if screen is None:
+    spec = spaam_model(name)
+    if spec.needs_display and screen is None:
         raise ArcalValueError(f"the {name} model needs the display (--display: a display.json or a reference session)")
-    if name == "eye":
-        return fit_eye(al, screen, loo=loo)
-    if name == "gc-eye":
-        return fit_gc_eye(al, screen, eye, model, loo=loo)
-    return fit_gc_eye_nc(al, screen, eye, model, loo=loo)
+    return spec.fit(al, screen, eye, model, loo)
 
 
 def fit_auto(al: Alignments, *, screen: VirtualScreen | None = None, eye: str = "left",
@@ -884,10 +941,10 @@ def fit_auto(al: Alignments, *, screen: VirtualScreen | None = None, eye: str = 
     (more parameters must lower it by more than 2 %). Returns ``(chosen, all_fits, reasons)``:
     ``reasons`` has one line per model (chosen, compared, or why not compared) and under
     ``"compared"`` one sentence naming the models that were compared and on what."""
-    names = ["full"] + (["eye", "gc-eye", "gc-eye-nc"] if screen is not None else [])
+    names = model_names(display=screen is not None)
     fits, reasons = {}, {}
     if screen is None:
-        for nm in ("eye", "gc-eye", "gc-eye-nc"):
+        for nm in model_names(needs_display=True):
             reasons[nm] = "not compared: needs the display (--display: a display.json or a reference session)"
     for nm in names:
         try:
@@ -903,7 +960,8 @@ def fit_auto(al: Alignments, *, screen: VirtualScreen | None = None, eye: str = 
             failed = "; ".join(f"{k}: {v.removeprefix('not compared: cannot be fitted: ')}" for k, v in reasons.items()
                                if "needs the display" not in v)
             raise DegenerateError("no SPAAM model can be fitted to these alignments: " + failed
-                                  + ("; eye, gc-eye, gc-eye-nc need the display (--display)" if screen is None else ""))
+                                  + (f"; {', '.join(model_names(needs_display=True))} need the display (--display)"
+                                     if screen is None else ""))
         best = min(fits, key=lambda k: (fits[k].rms_px, fits[k].n_params))
         reasons[best] = "chosen by training RMS only (too few unique alignments for leave-one-out): not a comparison"
         for k in fits:
