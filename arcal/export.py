@@ -3,8 +3,9 @@
 
 Frames (docs/conventions.md): everything is in the headset frame, x right, y up, view direction
 -z, metres. Each eye's 3x4 ``P`` (OpenCV pixels: x right, y down, integer coordinates at pixel
-centres) is split as ``P ~ K R [I | -C]`` (RQ decomposition, scipy): ``C`` is the centre of
-projection, ``K = [[fx, s, cx], [0, fy, cy], [0, 0, 1]]``.
+centres) is split as ``P ~ K R [I | -C]`` (:func:`arcal.projection.decompose_projection_3x4` with
+rows counting downwards: fx, fy > 0, the overall sign of P free): ``C`` is the centre of projection,
+``K = [[fx, s, cx], [0, fy, cy], [0, 0, 1]]``.
 
 Pose
     ``position_m = C``. ``orientation_xyzw`` is the rotation ``R(q)`` whose columns are the view
@@ -42,8 +43,9 @@ from arcal.conventions import EYES, T_GL_CV
 from arcal.display import Display, VirtualScreen
 from arcal.errors import InputError
 from arcal.eye import EyeModel
+from arcal.projection import decompose_projection_3x4
 
-__all__ = ["decompose_krc", "pose_fov_from_projection", "openxr_export", "unity_export", "pose_fov_for_eye_points",
+__all__ = ["pose_fov_from_projection", "openxr_export", "unity_export", "pose_fov_for_eye_points",
            "stream_records", "load_for_export", "gl_frustum_from_fov", "view_matrix_from_pose",
            "REPRESENTABLE_PX"]
 
@@ -51,31 +53,6 @@ __all__ = ["decompose_krc", "pose_fov_from_projection", "openxr_export", "unity_
 REPRESENTABLE_PX = 1e-6
 #: Unity's world is left-handed (x right, y up, z forward): Unity point = S @ headset point.
 S_UNITY_HEAD = np.diag([1.0, 1.0, -1.0])
-
-
-def decompose_krc(P):
-    """``P ~ K R [I | -C]`` for a 3x4 ``P``: ``K`` (positive diagonal, ``K[2, 2] = 1``), a proper
-    rotation ``R`` (rows: the OpenCV camera axes in the headset frame) and ``C`` (3,).
-
-    The overall sign of ``P`` is irrelevant (a DLT's scale and sign are free). Raises
-    :class:`~arcal.errors.InputError`-ready ``ValueError`` messages for singular matrices.
-    """
-    from scipy.linalg import rq
-
-    P = np.asarray(P, float)
-    if P.shape != (3, 4) or not np.all(np.isfinite(P)):
-        raise ValueError("P must be a finite 3x4 matrix")
-    M = P[:, :3]
-    scale = np.linalg.norm(M)
-    if scale == 0 or abs(np.linalg.det(M)) < 1e-12 * scale ** 3:
-        raise ValueError("P is singular: its centre of projection is at infinity")
-    K, R = rq(M)
-    D = np.diag(np.sign(np.diag(K)))
-    K, R = K @ D, D @ R
-    if np.linalg.det(R) < 0:  # P's overall sign was negative: -P = K (-R) [...]
-        R = -R
-    C = -np.linalg.solve(M, P[:, 3])
-    return K / K[2, 2], R, C
 
 
 def _fov_from_K(K, width_px, height_px):
@@ -99,7 +76,7 @@ def _quat_xyzw(R_head_view) -> list:
 
 def pose_fov_from_projection(P, width_px: int, height_px: int) -> dict:
     """Pose (headset frame), field of view and skew residual of one eye's 3x4 ``P`` (module docstring)."""
-    K, R, C = decompose_krc(P)
+    K, R, C = decompose_projection_3x4(P, rows="down")  # OpenXR's field of view counts rows downwards
     if R[2, 2] > 0:
         raise ValueError("P looks backwards (+z) with pixel rows counted downwards: its rows are counted upwards "
                          "(flip them: v -> H - 1 - v) or its points lie behind the viewer")

@@ -19,6 +19,9 @@ __all__ = [
     "homogeneous",
     "project",
     "krt",
+    "depth",
+    "decompose_projection_3x4",
+    "ROWS_CONVENTIONS",
     "rays_from_pixels",
     "PinholeCamera",
     "plane_to_pixels_homography",
@@ -59,6 +62,61 @@ def krt(K, R_cam_head, t_m) -> np.ndarray:
     K = np.asarray(K, float)
     Rt = np.concatenate([np.asarray(R_cam_head, float), np.asarray(t_m, float)[..., None]], axis=-1)
     return K @ Rt
+
+
+#: what :func:`decompose_projection_3x4` may be told about a 3x4's pixel rows
+ROWS_CONVENTIONS = ("down", "up", "from-depth")
+
+
+def decompose_projection_3x4(P, *, rows: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``P ~ K R [I | -C]`` for a 3x4 ``P``: returns ``K`` (3, 3, upper triangular, ``K[2, 2] = 1``),
+    ``R`` (3, 3, a proper rotation, det +1: rows the camera's x, y, z axes in the headset frame, z
+    the view direction) and ``C`` (3,), the centre of projection.
+
+    A 3x4 is known up to scale and sign, and its pixel rows may count down (OpenCV) or up; ``R``
+    and ``K``'s signs follow from one of the two, which ``rows`` states (the precondition):
+
+    ``"down"``
+        the pixel rows count downwards: ``fx, fy > 0``, the overall sign of ``P`` is free (a DLT's
+        is). A ``P`` whose rows really count upwards then comes out looking backwards (``R[2]`` is
+        minus the true view direction), which a caller that knows where the view points can refuse.
+    ``"up"``
+        the pixel rows count upwards: ``fx > 0``, ``fy < 0``, the overall sign of ``P`` is free.
+    ``"from-depth"``
+        the overall sign of ``P`` is meaningful: points in front have positive depth ``P[2] . X~``
+        (:func:`depth`), as a DLT normalised so gives. ``fx > 0``, ``R[2]`` points towards positive
+        depth, and the sign of ``fy`` tells how the rows count: positive down, negative up.
+
+    For a rows-down ``P`` of positive depth all three agree (``"down"`` and ``"from-depth"``
+    exactly), and ``"up"`` on the same ``P`` with its rows flipped gives the same ``R`` and ``C``.
+    Raises :class:`~arcal.errors.ArcalValueError` for anything but a finite 3x4 and
+    :class:`~arcal.errors.DegenerateError` for a singular left 3x3 (centre at infinity).
+    """
+    if rows not in ROWS_CONVENTIONS:
+        raise ArcalValueError(f"rows must be one of {', '.join(ROWS_CONVENTIONS)}, got {rows!r}")
+    P = np.asarray(P, float)
+    if P.shape != (3, 4) or not np.all(np.isfinite(P)):
+        raise ArcalValueError("P must be a finite 3x4 matrix")
+    M = P[:, :3]
+    scale = np.linalg.norm(M)
+    if scale == 0 or abs(np.linalg.det(M)) < 1e-14 * scale ** 3:
+        raise DegenerateError("P is singular: its centre of projection is at infinity")
+    # RQ through numpy's QR of the row-reversed transpose: M = K R, K upper triangular
+    F = np.eye(3)[::-1]
+    Q, U = np.linalg.qr((F @ M).T)
+    K, R = F @ U.T @ F, F @ Q.T
+    D = np.diag(np.sign(np.diag(K)))  # positive diagonal; M = K R still holds exactly
+    K, R = K @ D, D @ R
+    S = np.diag([1.0, -1.0, 1.0])
+    if rows == "up":
+        K, R = K @ S, S @ R
+    if np.linalg.det(R) < 0:
+        if rows == "from-depth":  # keep P's sign: the row axis flips instead (fy < 0)
+            K, R = K @ S, S @ R
+        else:  # P's overall sign was negative: -P = K (-R) [I | -C]
+            R = -R
+    C = -np.linalg.solve(M, P[:, 3])
+    return K / K[2, 2], R, C
 
 
 def rays_from_pixels(K, R_head_cam, q_px) -> np.ndarray:

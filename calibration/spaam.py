@@ -237,7 +237,9 @@ def _unique(al: Alignments, warns: list) -> Alignments:
 
 def _depths(P, X):
     """Depth of each point under an oriented P (``P[2]`` . X~ for ``P = K R [I | -C]``, K[2,2] = 1)."""
-    return np.asarray(X, float) @ P[2, :3] + P[2, 3]
+    from arcal.projection import depth
+
+    return depth(P, X)
 
 
 def _require_in_front(P, X, what: str = "the fitted eye"):
@@ -435,20 +437,12 @@ def decompose_projection(P):
     negative rather than R being a reflection. The overall sign of P is taken so that points with
     positive depth project; pass P with that sign (:func:`dlt` does).
 
-    Returns ``K (3, 3), R (3, 3), C (3,)`` (C in the frame of the 3D points, metres).
+    Returns ``K (3, 3), R (3, 3), C (3,)`` (C in the frame of the 3D points, metres):
+    :func:`arcal.projection.decompose_projection_3x4` with ``rows="from-depth"``.
     """
-    P = np.asarray(P, float)
-    M = P[:, :3]
-    if abs(np.linalg.det(M)) < 1e-14 * np.linalg.norm(M) ** 3:
-        raise DegenerateError("projection matrix is singular: the centre of projection is at infinity")
-    K, R = rq(M)
-    D = np.diag(np.sign(np.diag(K)))
-    K, R = K @ D, D @ R
-    if np.linalg.det(R) < 0:
-        S = np.diag([1.0, -1.0, 1.0])
-        K, R = K @ S, S @ R
-    C = -np.linalg.solve(M, P[:, 3])
-    return K / K[2, 2], R, C
+    from arcal.projection import decompose_projection_3x4
+
+    return decompose_projection_3x4(P, rows="from-depth")
 
 
 def _compose(K, R, C):
@@ -458,8 +452,9 @@ def _compose(K, R, C):
 
 
 def _project(P, X):
-    h = np.c_[X, np.ones(len(X))] @ P.T
-    return h[:, :2] / h[:, 2:3]
+    from arcal.projection import project
+
+    return project(P, X)
 
 
 def reprojection_rms_px(P, q_px, X_m) -> float:

@@ -115,3 +115,108 @@ def test_fine_tuned_is_exact_at_the_calibration_distance():
     from arcal.disparity import predict_config
 
     assert predict_config(v, "fine-tuned", screen_distance_m=2.0)[0].image_shift_m == 0.0
+
+
+# -- the one 3x4 decomposition (arcal.projection.decompose_projection_3x4) ------------------------------
+
+
+def _tilted_screen_and_eye(rng):
+    tilt = euler(*rng.uniform(-0.2, 0.2, 3))
+    d = rng.uniform(0.5, 3.0)
+    scr = VirtualScreen(np.array([*rng.uniform(-0.1, 0.1, 2), -d]), tilt @ np.diag([1.0, -1.0, -1.0]), 1280, 720,
+                        pitch_from_diagonal_fov(1280, 720, math.radians(34), d))
+    return scr, rng.uniform([-0.04, -0.01, -0.01], [0.04, 0.01, 0.01])
+
+
+def _rows_flipped(P, height_px):
+    """The same camera with its pixel rows counted upwards: v -> H - 1 - v."""
+    return np.array([[1.0, 0.0, 0.0], [0.0, -1.0, height_px - 1.0], [0.0, 0.0, 1.0]]) @ P
+
+
+def test_export_and_spaam_decompose_a_projection_alike():
+    """Both call sites, on the same rows-down P of positive depth: the same K, R and C."""
+    from arcal.conventions import T_GL_CV
+    from arcal.export import pose_fov_from_projection
+    from calibration.spaam import decompose_projection
+
+    rng = np.random.default_rng(22)
+    for _ in range(20):
+        scr, E = _tilted_screen_and_eye(rng)
+        P = scr.projection_3x4(E) * rng.uniform(0.01, 5.0)
+        K, R, C = decompose_projection(P)
+        rec = pose_fov_from_projection(P, scr.width_px, scr.height_px)
+        i = rec["intrinsics_px"]
+        np.testing.assert_allclose([i["fx"], i["fy"], i["cx"], i["cy"], i["skew"]],
+                                   [K[0, 0], K[1, 1], K[0, 2], K[1, 2], K[0, 1]], rtol=1e-12, atol=1e-9)
+        np.testing.assert_allclose(rec["R_head_view"], R.T @ T_GL_CV, atol=1e-12)
+        np.testing.assert_allclose(rec["pose"]["position_m"], C, atol=1e-12)
+        np.testing.assert_allclose(C, E, atol=1e-10)
+        np.testing.assert_allclose(K, scr.intrinsics(E), rtol=1e-9, atol=1e-6)
+        assert K[1, 1] > 0 and R[2] @ [0.0, 0.0, -1.0] > 0.9  # rows down, looking down -z
+
+
+def test_rows_up_projection_decomposes_consistently():
+    """A rows-up P: told so (or by its depth's sign) it keeps the true view direction -z and gives
+    fy < 0; told rows-down it keeps fy > 0 and looks backwards, which the export refuses."""
+    from arcal.export import pose_fov_from_projection
+    from arcal.projection import decompose_projection_3x4
+    from calibration.spaam import decompose_projection
+
+    rng = np.random.default_rng(23)
+    for _ in range(20):
+        scr, E = _tilted_screen_and_eye(rng)
+        P = scr.projection_3x4(E)
+        K0, R0, C0 = decompose_projection_3x4(P, rows="down")
+        up = _rows_flipped(P, scr.height_px)
+        for sign in (1.0, -2.5):
+            K, R, C = decompose_projection_3x4(sign * up, rows="up")
+            np.testing.assert_allclose(R, R0, atol=1e-10)  # the view direction stays -z: no (0, 0, +1)
+            np.testing.assert_allclose(C, C0, atol=1e-10)
+            assert K[0, 0] > 0 and K[1, 1] < 0
+            np.testing.assert_allclose(K[1, 1], -K0[1, 1], rtol=1e-10)
+            np.testing.assert_allclose(K[1, 2], scr.height_px - 1 - K0[1, 2], rtol=1e-10)
+            Kd, Rd, _ = decompose_projection_3x4(sign * up, rows="down")
+            assert Kd[1, 1] > 0 and Rd[2] @ R0[2] < -0.99  # no negative fy where rows-down is stated
+        Ks, Rs, Cs = decompose_projection(up)  # SPAAM's: P's sign as the DLT gives it (positive depth)
+        np.testing.assert_allclose(Rs, R0, atol=1e-10)
+        np.testing.assert_allclose(Cs, C0, atol=1e-10)
+        np.testing.assert_allclose(Ks, decompose_projection_3x4(up, rows="up")[0], rtol=1e-10, atol=1e-9)
+        with pytest.raises(ValueError, match="rows are counted upwards"):
+            pose_fov_from_projection(up, scr.width_px, scr.height_px)
+
+
+@settings(max_examples=100, deadline=None, derandomize=True)
+@given(st.lists(st.floats(-10, 10), min_size=12, max_size=12), st.sampled_from(["down", "up", "from-depth"]))
+def test_decomposition_reproduces_P_with_its_sign_rules(values, rows):
+    from arcal.errors import DegenerateError
+    from arcal.projection import decompose_projection_3x4
+
+    P = np.reshape(values, (3, 4))
+    try:
+        K, R, C = decompose_projection_3x4(P, rows=rows)
+    except DegenerateError:
+        assert abs(np.linalg.det(P[:, :3])) < 1e-12 * np.linalg.norm(P[:, :3]) ** 3 + 1e-300
+        return
+    assert np.allclose(np.tril(K, -1), 0) and K[2, 2] == 1.0 and K[0, 0] > 0
+    assert np.linalg.det(R) == pytest.approx(1.0) and np.allclose(R @ R.T, np.eye(3), atol=1e-9)
+    Q = K @ np.c_[R, -R @ C]
+    s = np.sum(P * Q) / np.sum(Q * Q)  # P = s Q
+    np.testing.assert_allclose(P, s * Q, atol=1e-9 * np.abs(P).max())
+    if rows == "down":
+        assert K[1, 1] > 0
+    elif rows == "up":
+        assert K[1, 1] < 0
+    else:
+        assert s > 0  # P's own sign kept: positive depth is R[2] . (X - C) > 0
+
+
+def test_decomposition_refuses_what_it_cannot_split():
+    from arcal.errors import ArcalValueError, DegenerateError
+    from arcal.projection import decompose_projection_3x4
+
+    with pytest.raises(DegenerateError, match="singular"):
+        decompose_projection_3x4(np.zeros((3, 4)), rows="down")
+    with pytest.raises(ArcalValueError, match="finite 3x4"):
+        decompose_projection_3x4(np.full((3, 4), np.nan), rows="down")
+    with pytest.raises(ArcalValueError, match="rows must be"):
+        decompose_projection_3x4(np.eye(3, 4), rows="sideways")
