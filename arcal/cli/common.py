@@ -1,14 +1,17 @@
-"""Shared command-line pieces: unit-carrying flags, plausibility checks, output."""
+"""Shared command-line pieces: unit-carrying flags, plausibility checks, output and the warnings
+collected while a command runs (:func:`collecting_warnings`, :func:`take_warnings`)."""
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import sys
+import warnings
 from typing import TYPE_CHECKING
 
 from arcal import limits
-from arcal.errors import InputError, UnitError
+from arcal.errors import ArcalWarning, InputError, UnitError
 from arcal.io import to_jsonable
 from arcal.units import parse_angles_rad, parse_distance_m, parse_length_m, parse_lengths_m, parse_vector_m
 
@@ -17,7 +20,7 @@ if TYPE_CHECKING:  # imported where they are built: every command's flags come f
     from arcal.viewer import StereoViewer
 
 __all__ = ["add_eye_flags", "viewer_from_args", "emit", "flag_length", "flag_lengths", "flag_distance", "flag_point",
-           "format_table"]
+           "format_table", "collecting_warnings", "take_warnings"]
 
 
 def _wrap(parse, flag):
@@ -114,11 +117,50 @@ def _fmt(v):
     return str(v)
 
 
-def emit(result: dict, args, text: str) -> int:
-    """Print ``result`` as JSON with ``--json``, else the human-readable ``text``."""
-    if getattr(args, "json", False):
-        from arcal.cli.main import take_warnings  # warnings raised while the command ran
+# -- output and the warnings raised while a command runs ----------------------------------------------
 
+_CAUGHT: list | None = None  # the warnings recorded since the command started (None: no command runs)
+_TAKEN = 0  # how many of them take_warnings has handed out
+
+
+@contextlib.contextmanager
+def collecting_warnings():
+    """Record every warning raised inside (deprecation, import and resource warnings aside: they
+    concern arcal's code, not the result) for :func:`take_warnings`; the command line runs each
+    command inside."""
+    global _CAUGHT, _TAKEN
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        for cat in (DeprecationWarning, PendingDeprecationWarning, ImportWarning, ResourceWarning):
+            warnings.simplefilter("ignore", cat)
+        _CAUGHT, _TAKEN = caught, 0
+        try:
+            yield
+        finally:
+            _CAUGHT, _TAKEN = None, 0
+
+
+def take_warnings() -> list[str]:
+    """The warnings raised since the command started (and not yet taken), one line each, in order;
+    an :class:`~arcal.errors.ArcalWarning` as its text, any other with its category's name."""
+    global _TAKEN
+    if _CAUGHT is None:
+        return []
+    new = _CAUGHT[_TAKEN:]
+    _TAKEN = len(_CAUGHT)
+    out = []
+    for w in new:
+        text = " ".join(str(w.message).split())
+        line = text if issubclass(w.category, ArcalWarning) else f"{w.category.__name__}: {text}"
+        if line not in out:
+            out.append(line)
+    return out
+
+
+def emit(result: dict, args, text: str) -> int:
+    """Print ``result`` as JSON with ``--json`` (the warnings raised while the command ran added
+    to its ``warnings``), else the human-readable ``text``."""
+    if getattr(args, "json", False):
         caught = take_warnings()
         if caught:
             result = {**result, "warnings": list(result.get("warnings") or []) + caught}

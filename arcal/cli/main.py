@@ -20,11 +20,11 @@ import argparse
 import re
 import signal
 import sys
-import warnings
 
+from arcal.cli.common import collecting_warnings, take_warnings
 from arcal.errors import ArcalError, Interrupted, forget_signals, note_signal, raise_if_signalled, received_signal
 
-__all__ = ["main", "console_main", "build_parser", "take_warnings"]
+__all__ = ["main", "console_main", "build_parser"]
 
 
 class _Parser(argparse.ArgumentParser):
@@ -239,28 +239,7 @@ def _preload_native(command: str | None, what: str | None = None) -> None:
         preload_gl()
 
 
-# -- warnings -----------------------------------------------------------------------------------------
-
-_CAUGHT: list | None = None
-_TAKEN = 0
-
-
-def take_warnings() -> list[str]:
-    """The warnings raised since the command started (and not yet taken), one line each, in order."""
-    global _TAKEN
-    if _CAUGHT is None:
-        return []
-    new = _CAUGHT[_TAKEN:]
-    _TAKEN = len(_CAUGHT)
-    out = []
-    for w in new:
-        from arcal.errors import ArcalWarning
-
-        text = " ".join(str(w.message).split())
-        line = text if issubclass(w.category, ArcalWarning) else f"{w.category.__name__}: {text}"
-        if line not in out:
-            out.append(line)
-    return out
+# -- errors (the warnings are collected in arcal.cli.common) -----------------------------------------
 
 
 def _strip_prefix(msg: str) -> str:
@@ -283,16 +262,12 @@ def main(argv=None) -> int:
 def _main(argv, *, exit_on_signal_after: bool) -> int:
     """:func:`main`; ``exit_on_signal_after``: once the command is done, a signal ends the process
     (:func:`_exit_on_signal`) instead of the signal handlers being given back."""
-    global _CAUGHT, _TAKEN, _PARSER
+    global _PARSER
     argv = _join_spaced_units(_join_negative_values(list(sys.argv[1:] if argv is None else argv)))
     debug = "--debug" in argv
     forget_signals()
     old_handlers = _install_signal_handlers()
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        for cat in (DeprecationWarning, PendingDeprecationWarning, ImportWarning, ResourceWarning):
-            warnings.simplefilter("ignore", cat)
-        _CAUGHT, _TAKEN = caught, 0
+    with collecting_warnings():
         try:
             return _run(argv, debug)
         finally:
@@ -301,7 +276,7 @@ def _main(argv, *, exit_on_signal_after: bool) -> int:
                     signal.signal(s, _exit_on_signal if exit_on_signal_after else (h if h is not None else signal.SIG_DFL))
                 except (ValueError, OSError, TypeError):
                     pass
-            _CAUGHT, _TAKEN, _PARSER = None, 0, None
+            _PARSER = None
             forget_signals()  # (a library call after main() in this process is not interrupted)
 
 
