@@ -20,7 +20,8 @@ if TYPE_CHECKING:  # imported where they are built: every command's flags come f
     from arcal.viewer import StereoViewer
 
 __all__ = ["add_eye_flags", "viewer_from_args", "emit", "flag_length", "flag_lengths", "flag_distance", "flag_point",
-           "format_table", "collecting_warnings", "take_warnings"]
+           "format_table", "collecting_warnings", "take_warnings", "nc_from_flag", "alpha_from_flag",
+           "eye_model_from_flags"]
 
 
 def _wrap(parse, flag):
@@ -64,12 +65,26 @@ def add_eye_flags(p, *, ipd=True):
     p.add_argument("--gaze-axis", choices=("visual", "optical"), default="visual", help="gaze vector model")
 
 
-def _model(nc_text, alpha_text, gaze_axis, nc_flag, alpha_flag) -> EyeModel:
+def nc_from_flag(text: str, flag: str = "--nc") -> float:
+    """An ``--nc`` value (a length with its unit) in metres, within :data:`arcal.limits.NC_M`."""
+    return limits.NC_M.check(flag_length(flag)(text), field=flag)
+
+
+def alpha_from_flag(text: str, flag: str = "--alpha") -> tuple[float, float]:
+    """An ``--alpha`` value, ``nasal,inferior`` angles with units, in radians, each within
+    :data:`arcal.limits.ALPHA_RAD`."""
+    a_n, a_i = limits.ALPHA_RAD.check_all(flag_angles(flag)(text), field=flag)
+    return a_n, a_i
+
+
+def eye_model_from_flags(nc_text: str, alpha_text: str, *, gaze_axis: str = "visual", nc_flag: str = "--nc",
+                         alpha_flag: str = "--alpha") -> EyeModel:
+    """The eye model of an ``--nc`` and an ``--alpha`` value (:func:`nc_from_flag`,
+    :func:`alpha_from_flag`): every command that takes them reads them here."""
     from arcal.eye import EyeModel
 
-    nc = limits.NC_M.check(flag_length(nc_flag)(nc_text), field=nc_flag)
-    a_n, a_i = flag_angles(alpha_flag)(alpha_text)
-    limits.ALPHA_RAD.check_all([a_n, a_i], field=alpha_flag)
+    nc = nc_from_flag(nc_text, nc_flag)
+    a_n, a_i = alpha_from_flag(alpha_text, alpha_flag)
     return EyeModel(nc_m=nc, alpha_nasal_rad=a_n, alpha_inferior_rad=a_i, gaze_axis=gaze_axis)
 
 
@@ -79,13 +94,13 @@ def viewer_from_args(args) -> StereoViewer:
 
     ipd = flag_length("--ipd")(args.ipd) if hasattr(args, "ipd") else DEFAULT_IPD_M
     limits.IPD_M.check(ipd, field="--ipd")
-    left = _model(args.nc, args.alpha, args.gaze_axis, "--nc", "--alpha")
-    right = _model(
+    left = eye_model_from_flags(args.nc, args.alpha, gaze_axis=args.gaze_axis)
+    right = eye_model_from_flags(
         args.nc_right or args.nc,
         args.alpha_right or args.alpha,
-        args.gaze_axis,
-        "--nc-right" if args.nc_right else "--nc",
-        "--alpha-right" if args.alpha_right else "--alpha",
+        gaze_axis=args.gaze_axis,
+        nc_flag="--nc-right" if args.nc_right else "--nc",
+        alpha_flag="--alpha-right" if args.alpha_right else "--alpha",
     )
     return StereoViewer.from_ipd(ipd, left, right=right)
 

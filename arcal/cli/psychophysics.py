@@ -10,7 +10,7 @@ import math
 
 import numpy as np
 
-from arcal.cli.common import emit, flag_length, format_table
+from arcal.cli.common import emit, format_table, nc_from_flag
 from arcal.errors import InputError
 from arcal.io import atomic_output_dir, atomic_write_bytes, atomic_write_text, check_can_write
 from arcal.tabular import read_csv
@@ -89,9 +89,10 @@ def _setup(args):
 def _observer(args):
     from calibration.noparallax import SimulatedObserver
 
-    nc = flag_length("--nc")(args.nc)
-    if not (0 < nc < 0.03):
-        raise InputError(f"{nc * 1e3:g} mm is implausible (expected 0 to 30 mm)", field="--nc")
+    nc = nc_from_flag(args.nc)
+    if nc == 0:
+        raise InputError("must be > 0 mm: an observer without a no-parallax offset sees no parallax to measure",
+                         field="--nc")
     try:
         width = float(args.width.removesuffix("px"))
     except ValueError:
