@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from arcal.cli.common import emit, flag_angles, flag_length, format_table
+from arcal.cli.common import emit, flag_length, format_table
 from arcal.conventions import EYES
 from arcal.errors import ArcalError, DegenerateError, InputError
 from arcal.io import atomic_write_bytes, atomic_write_text, check_can_write
@@ -382,13 +382,9 @@ def cmd_display(args) -> int:
 
 
 def _eye_model(args):
-    from arcal.eye import EyeModel
+    from arcal.cli.common import eye_model_from_flags  # --nc and --alpha, read and checked as every command does
 
-    nc = flag_length("--nc")(args.nc)
-    if not (0 < nc <= 0.02):
-        raise InputError(f"{nc * 1e3:g} mm is implausible (0 to 20 mm)", field="--nc")
-    a = flag_angles("--alpha")(args.alpha)
-    return EyeModel(nc, a[0], a[1])
+    return eye_model_from_flags(args.nc, args.alpha)
 
 
 def add_spaam_input_flags(p):
