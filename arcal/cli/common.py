@@ -11,7 +11,7 @@ import warnings
 from typing import TYPE_CHECKING
 
 from arcal import limits
-from arcal.errors import ArcalWarning, InputError, UnitError
+from arcal.errors import ArcalWarning, InputError, UnitError, reason_of
 from arcal.io import to_jsonable
 from arcal.units import parse_angles_rad, parse_distance_m, parse_length_m, parse_lengths_m, parse_vector_m
 
@@ -29,7 +29,7 @@ def _wrap(parse, flag):
         try:
             return parse(text, name=flag)
         except UnitError as exc:
-            raise InputError(str(exc).split(": ", 1)[-1], field=flag) from None
+            raise InputError(reason_of(exc, flag), field=flag) from None
 
     return conv
 

@@ -7,7 +7,7 @@ import math
 import time
 
 from arcal.cli.common import emit, flag_length, flag_lengths, format_table
-from arcal.errors import InputError
+from arcal.errors import InputError, reason_of
 from arcal.modes import MODE_NAMES, SCORE_MODES
 from arcal.units import parse_angle_rad, parse_time_s
 
@@ -84,18 +84,20 @@ def _pdf(args, *, check: bool = False):
     html_to_pdf(Path(args.out) / "report.html", Path(args.out) / "report.pdf")
 
 
+def _flag_value(parse, text, flag):
+    """``parse(text, name=flag)`` (an :mod:`arcal.units` parser), its refusal an InputError naming ``flag``."""
+    try:
+        return parse(text, name=flag)
+    except ValueError as exc:
+        raise InputError(reason_of(exc, flag), field=flag) from None
+
+
 def _tracker(args):
     from arcal.modes import TrackerSettings
 
-    try:
-        noise = parse_angle_rad(args.tracker_noise, name="--tracker-noise")
-        speed = parse_angle_rad(args.gaze_speed, name="--gaze-speed")
-    except ValueError as exc:
-        raise InputError(str(exc).split(": ", 1)[-1], field="--tracker-noise" if "noise" in str(exc) else "--gaze-speed") from None
-    try:
-        latency = parse_time_s(args.tracker_latency, name="--tracker-latency")
-    except ValueError as exc:
-        raise InputError(str(exc).split(": ", 1)[-1], field="--tracker-latency") from None
+    noise = _flag_value(parse_angle_rad, args.tracker_noise, "--tracker-noise")
+    speed = _flag_value(parse_angle_rad, args.gaze_speed, "--gaze-speed")
+    latency = _flag_value(parse_time_s, args.tracker_latency, "--tracker-latency")
     if not (0 <= latency < 1):
         raise InputError(f"{args.tracker_latency!r} is not a latency between 0 and 1 s (e.g. 20ms)", field="--tracker-latency")
     if not (0 <= noise < math.radians(10)):
@@ -110,10 +112,7 @@ def _tuning_noise(args):
 
     if args.tuning_noise is None:
         return TUNING_NOISE_ARCMIN
-    try:
-        v = parse_angle_rad(args.tuning_noise, name="--tuning-noise")
-    except ValueError as exc:
-        raise InputError(str(exc).split(": ", 1)[-1], field="--tuning-noise") from None
+    v = _flag_value(parse_angle_rad, args.tuning_noise, "--tuning-noise")
     arcmin = math.degrees(v) * 60
     if not (0 <= arcmin <= 10):
         raise InputError(f"{arcmin:g} arcmin is implausible (0 to 10 arcmin)", field="--tuning-noise")

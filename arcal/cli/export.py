@@ -10,7 +10,7 @@ import math
 import re
 
 from arcal.cli.common import emit, format_table
-from arcal.errors import InputError, UnitError
+from arcal.errors import InputError, UnitError, reason_of
 from arcal.units import parse_length_m
 
 __all__ = ["register"]
@@ -64,7 +64,7 @@ def _length(text, flag):
     try:
         return parse_length_m(text, name=flag)
     except UnitError as exc:
-        raise InputError(str(exc).split(": ", 1)[-1], field=flag) from None
+        raise InputError(reason_of(exc, flag), field=flag) from None
 
 
 def _load(args):

@@ -20,7 +20,7 @@ from arcal.cli.common import (
 )
 from arcal.conventions import EYES
 from arcal.disparity import disparity_map, straight_ahead_thresholds, vergence_error_arcmin
-from arcal.errors import InputError
+from arcal.errors import InputError, reason_of
 from arcal.io import atomic_write_bytes
 from arcal.perception import FIXATION_THRESHOLD_ARCMIN
 from arcal.modes import MODES, PREDICT_MODES
@@ -300,7 +300,7 @@ def cmd_alignment(args) -> int:
     try:
         noise = parse_angle_rad(args.tracker_noise, name="--tracker-noise")
     except ValueError as exc:
-        raise InputError(str(exc).split(": ", 1)[-1], field="--tracker-noise") from None
+        raise InputError(reason_of(exc, "--tracker-noise"), field="--tracker-noise") from None
     if not (0 <= noise < math.radians(10)):
         raise InputError("must be between 0 and 10 deg", field="--tracker-noise")
     if not (20 <= args.truth_draws <= 100000):
