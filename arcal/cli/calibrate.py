@@ -11,7 +11,7 @@ import numpy as np
 
 from arcal.cli.common import emit, flag_length, format_table
 from arcal.conventions import EYES
-from arcal.errors import ArcalError, DegenerateError, InputError
+from arcal.errors import ArcalError, DegenerateError, InputError, reason_of
 from arcal.io import atomic_write_bytes, atomic_write_text, check_can_write
 
 __all__ = ["register"]
@@ -275,7 +275,7 @@ def cmd_camera(args) -> int:
     try:
         dist = parse_distance_m(args.uncertainty_distance, name="--uncertainty-distance")
     except ArcalError as exc:
-        raise InputError(str(exc).split(": ", 1)[-1], field="--uncertainty-distance") from None
+        raise InputError(reason_of(exc, "--uncertainty-distance"), field="--uncertainty-distance") from None
     if not dist > 0:
         raise InputError("must be > 0", field="--uncertainty-distance")
     obs, spacing, size, names, skipped, xyz, board_d = _camera_inputs(args)
