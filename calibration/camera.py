@@ -42,7 +42,8 @@ import numpy as np
 from arcal.errors import DegenerateError, InputError
 
 __all__ = ["CameraCalibration", "calibrate_camera", "intrinsics_covariance", "calibrate_observations", "check_lensmodel", "LENSMODELS",
-           "load_cameramodel", "captured_c_stderr", "calibration_png"]
+           "load_cameramodel", "captured_c_stderr", "calibration_png", "projection_uncertainty_grid",
+           "UNCERTAINTY_GRID"]
 
 
 class captured_c_stderr:
@@ -320,17 +321,28 @@ def intrinsics_covariance(model) -> np.ndarray | None:
     return 0.5 * (cov + cov.T)
 
 
-def _uncertainty(model, size_px, distance_m):
+#: the grid on which a camera's projection uncertainty is evaluated: columns x rows, evenly from
+#: UNCERTAINTY_GRID_MARGIN to 1 - UNCERTAINTY_GRID_MARGIN of the image (odd counts: one point at the centre)
+UNCERTAINTY_GRID = (33, 25)
+UNCERTAINTY_GRID_MARGIN = 0.02
+
+
+def projection_uncertainty_grid(model, distance_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """mrcal's worst-direction projection uncertainty (1 sd, pixels) of ``model`` for points
+    ``distance_m`` away (``inf``: at infinity) seen at the pixels of :data:`UNCERTAINTY_GRID`.
+    Returns ``(u, v, sd)``, each (rows, columns): the grid's pixel coordinates and the sd there
+    (nan where mrcal gives none). The one place a camera's uncertainty is computed: ``arcal
+    calibrate camera``'s summary and the report's camera section both read it."""
     import mrcal
 
-    W, H = size_px
-    gu, gv = np.meshgrid(np.linspace(0.05, 0.95, 9) * (W - 1), np.linspace(0.05, 0.95, 7) * (H - 1))
-    q = np.stack([gu.ravel(), gv.ravel()], -1)
-    v = mrcal.unproject(q, *model.intrinsics(), normalize=True)
+    W, H = (int(x) for x in model.imagersize())
+    (gw, gh), m = UNCERTAINTY_GRID, UNCERTAINTY_GRID_MARGIN
+    gu, gv = np.meshgrid(np.linspace(m, 1 - m, gw) * (W - 1), np.linspace(m, 1 - m, gh) * (H - 1))
+    v = mrcal.unproject(np.stack([gu.ravel(), gv.ravel()], -1), *model.intrinsics(), normalize=True)
     atinf = not math.isfinite(distance_m)
     sd = mrcal.projection_uncertainty(v if atinf else v * distance_m, model=model, atinfinity=atinf,
                                       what="worstdirection-stdev")
-    return q, np.asarray(sd)
+    return gu, gv, np.asarray(sd, float).reshape(gu.shape)
 
 
 #: mrcal's robust loss for the transform between two models' cameras: Huber on the angular residual,
@@ -559,9 +571,11 @@ def calibrate_observations(observations, spacing_m: float, size_px, *, lensmodel
             ocv["rms_px"] = ocv["rms_per_point_px"]
             for k in ("_rvecs", "_tvecs", "_images"):
                 ocv.pop(k)
-        q_unc, sd = _uncertainty(model, (W, H), uncertainty_distance_m)
-        unc = {"distance_m": uncertainty_distance_m, "median_px": float(np.median(sd)), "max_px": float(np.max(sd)),
-               "center_px": float(sd[len(sd) // 2]), "grid_px": q_unc, "stdev_px": sd,
+        gu, gv, sd = projection_uncertainty_grid(model, uncertainty_distance_m)
+        gh, gw = sd.shape
+        unc = {"distance_m": uncertainty_distance_m, "median_px": float(np.nanmedian(sd)),
+               "max_px": float(np.nanmax(sd)), "center_px": float(sd[gh // 2, gw // 2]),
+               "grid_px": np.stack([gu.ravel(), gv.ravel()], -1), "stdev_px": sd.ravel(),
                "what": "worst-direction standard deviation of the projection (1 sd)"}
         cv = None
         if cross_validate:
@@ -643,8 +657,9 @@ def calibration_png(cal: CameraCalibration, *, title: str = "") -> bytes:
     ax = axes[2]
     g = np.asarray(u["grid_px"])
     sdv = np.asarray(u["stdev_px"])
-    sc = ax.scatter(g[:, 0], g[:, 1], c=sdv, cmap="magma_r", s=60,
-                    norm=matplotlib.colors.LogNorm(vmin=max(sdv.min(), 1e-6), vmax=max(sdv.max(), 2 * sdv.min())))
+    sc = ax.scatter(g[:, 0], g[:, 1], c=sdv, cmap="magma_r", s=10,
+                    norm=matplotlib.colors.LogNorm(vmin=max(np.nanmin(sdv), 1e-6),
+                                                   vmax=max(np.nanmax(sdv), 2 * np.nanmin(sdv))))
     fig.colorbar(sc, ax=ax, label="px (1 sd, log scale)")
     ax.set_xlim(0, W)
     ax.set_ylim(H, 0)

@@ -93,3 +93,25 @@ def test_flat_board_warp_solve_not_above_opencv():
         assert np.abs(cal.calobject_warp_m).max() < 2e-4  # metres of flex: none to find
         reg = calibrate_observations(obs, 0.05, (W, H), lensmodel=lens, cross_validate=False, regularize=True)
         assert reg.regularized and reg.rms_per_point_px >= cal.rms_per_point_px - 1e-9
+
+
+def test_calibrate_camera_and_the_report_read_one_uncertainty_grid(observations, tmp_path):
+    """``arcal calibrate camera``'s uncertainty summary and the report's camera section are the same
+    computation (calibration.camera.projection_uncertainty_grid) on the same grid."""
+    from arcal.pipeline.report import UNCERTAINTY_DISTANCE_M, camera_quality
+    from calibration.camera import UNCERTAINTY_GRID, calibrate_observations, projection_uncertainty_grid
+
+    cal = calibrate_observations(observations[:12], 0.05, (W, H), lensmodel="LENSMODEL_OPENCV8",
+                                 cross_validate=False, compare_opencv=False, uncertainty_distance_m=UNCERTAINTY_DISTANCE_M)
+    path = tmp_path / "c.cameramodel"
+    path.write_text(cal.cameramodel_text())
+    u = cal.uncertainty_px
+    gu, gv, sd = projection_uncertainty_grid(cal.model, UNCERTAINTY_DISTANCE_M)
+    assert sd.shape == (UNCERTAINTY_GRID[1], UNCERTAINTY_GRID[0]) and len(u["stdev_px"]) == sd.size
+    np.testing.assert_allclose(u["grid_px"], np.stack([gu.ravel(), gv.ravel()], -1))
+    np.testing.assert_allclose(u["stdev_px"], sd.ravel(), rtol=1e-6)
+    assert u["center_px"] == pytest.approx(sd[sd.shape[0] // 2, sd.shape[1] // 2])
+    q = camera_quality(path)
+    assert q["uncertainty_grid_blanked"] == 0
+    assert q["uncertainty_median_px"] == pytest.approx(u["median_px"], rel=1e-6)
+    assert q["uncertainty_worst_px"] == pytest.approx(u["max_px"], rel=1e-6)

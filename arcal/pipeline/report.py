@@ -30,7 +30,7 @@ from arcal.report.html import render_html
 from arcal.report.verdict import verdict
 
 __all__ = ["write_report_json", "write_report", "summary_sentence", "calibration_quality", "eye_point_sensitivity",
-           "DEFAULT_TOLERANCE_ARCMIN", "DEFAULT_TOLERANCE_JND"]
+           "camera_quality", "DEFAULT_TOLERANCE_ARCMIN", "DEFAULT_TOLERANCE_JND"]
 
 #: Sign-off tolerances: each eye's misalignment (arcmin) and the disparity error (JND).
 DEFAULT_TOLERANCE_ARCMIN = 2.0
@@ -199,7 +199,7 @@ def _blank_isolated_spikes(sd: np.ndarray, factor: float = 3.0) -> tuple[np.ndar
     return sd, int((bad | spike).sum())
 
 
-def _camera_quality(path: Path) -> dict | None:
+def camera_quality(path: Path) -> dict | None:
     """The camera section: mrcal's residuals and projection uncertainty of the model at ``path``
     (remembered per file content: ``arcal demo`` has it made as soon as the model is written)."""
     return _camera_quality_of(str(path), _sha256(Path(path)))
@@ -209,7 +209,7 @@ def _camera_quality(path: Path) -> dict | None:
 def _camera_quality_of(path: str, sha256: str | None) -> dict | None:
     import mrcal
 
-    from calibration.camera import load_cameramodel
+    from calibration.camera import load_cameramodel, projection_uncertainty_grid
 
     m = load_cameramodel(path)
     oi = m.optimization_inputs()
@@ -222,11 +222,7 @@ def _camera_quality_of(path: str, sha256: str | None) -> dict | None:
     out_px = obs[off & ~missing][:, :2]
     W, H = (int(x) for x in m.imagersize())
     per_axis = float(np.sqrt(np.mean(np.asarray(res) ** 2)))
-    gu, gv = np.meshgrid(np.linspace(0.02, 0.98, 33) * (W - 1), np.linspace(0.02, 0.98, 25) * (H - 1))
-    q = np.stack([gu.ravel(), gv.ravel()], -1)
-    v = mrcal.unproject(q, *m.intrinsics(), normalize=True)
-    sd = np.asarray(mrcal.projection_uncertainty(v * UNCERTAINTY_DISTANCE_M, model=m, atinfinity=False,
-                                                 what="worstdirection-stdev"), float).reshape(gu.shape)
+    gu, gv, sd = projection_uncertainty_grid(m, UNCERTAINTY_DISTANCE_M)
     sd, n_blank = _blank_isolated_spikes(sd)
     lens, intr = m.intrinsics()
     return {
@@ -408,7 +404,7 @@ def calibration_quality(folder: Path, extra: dict, known: dict | None = None) ->
                    if (v if not isinstance(v, tuple) else v[0]) is not None},
          "missing": [k for k, v in loc.items() if (v if not isinstance(v, tuple) else v[0]) is None],
          "notes": notes}
-    q["camera"] = _section(notes, "camera residuals and uncertainty", _camera_quality, loc["camera"]) if loc["camera"] else None
+    q["camera"] = _section(notes, "camera residuals and uncertainty", camera_quality, loc["camera"]) if loc["camera"] else None
     if disp:
         q["display"] = _section(notes, "the display fit", _display_quality, disp, loc["capture"], loc["camera"], notes,
                                 known.get("display_detections"))
