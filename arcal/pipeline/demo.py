@@ -121,9 +121,9 @@ def _timed_quality(folder: Path, known: dict | None = None):
 
 def _camera_section(path: Path) -> None:
     """Make (and remember, in this process) the report's camera section of the model at ``path``."""
-    from arcal.pipeline.report import _camera_quality
+    from arcal.pipeline.report import camera_quality
 
-    _camera_quality(path)
+    camera_quality(path)
 
 
 def _warm_quality_process():
