@@ -4,7 +4,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from arcal.display import Display, VirtualScreen, pitch_from_diagonal_fov
@@ -197,6 +197,7 @@ def test_decomposition_reproduces_P_with_its_sign_rules(values, rows):
     except DegenerateError:
         assert abs(np.linalg.det(P[:, :3])) < 1e-12 * np.linalg.norm(P[:, :3]) ** 3 + 1e-300
         return
+    assume(np.linalg.cond(P[:, :3]) < 1e6)  # the reconstruction's rounding grows with the condition number
     assert np.allclose(np.tril(K, -1), 0) and K[2, 2] == 1.0 and K[0, 0] > 0
     assert np.linalg.det(R) == pytest.approx(1.0) and np.allclose(R @ R.T, np.eye(3), atol=1e-9)
     Q = K @ np.c_[R, -R @ C]
