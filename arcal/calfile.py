@@ -361,10 +361,14 @@ def write_display(path, record: dict, *, force: bool = False, flag: str = "--out
     return atomic_write_json(path, record, force=force, flag=flag)
 
 
-def calibration_record(result: dict, *, display: Display | None, eye_model, inputs: dict) -> dict:
-    """The calibration file content from a SPAAM result (``model``, ``eyes``, ``warnings``,
-    optional ``reasons`` and ``ipd_mm``), the measured display, the eye model the fits used and the
-    inputs (name -> path). ``model`` is always a list of the SPAAM models used."""
+def calibration_record(result, *, display: Display | None, eye_model, inputs: dict) -> dict:
+    """The calibration file content from a SPAAM result, the measured display, the eye model the
+    fits used and the inputs (name -> path). ``result``: the station's eye stage result
+    (``calibration.station.EyeCalibration``, written through its ``as_dict()``), or that JSON shape
+    as a dict (``model``, ``eyes``, ``warnings``, optional ``reasons`` and ``ipd_mm``). ``model`` is
+    always a list of the SPAAM models used."""
+    if not isinstance(result, dict):
+        result = result.as_dict()
     m = result.get("model", [])
     models = sorted({m} if isinstance(m, str) else set(m))
     rec = {"arcal": "calibration", "version": CALIBRATION_VERSION,

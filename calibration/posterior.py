@@ -45,7 +45,7 @@ from arcal.conventions import EYES, euler
 from arcal.eye import EyeModel, eye_sign, rotation_center_for_ipd
 from arcal.population import ADULTS, SEATING_SD_M
 
-__all__ = ["joint_prior", "apply_eye_prior", "DISAGREEMENT_SD"]
+__all__ = ["joint_prior", "eye_posterior", "with_eye_prior", "apply_eye_prior", "DISAGREEMENT_SD"]
 
 #: A measurement this many combined sd from the prior is flagged.
 DISAGREEMENT_SD = 4.0
@@ -102,30 +102,31 @@ def joint_prior(*, seating_sd_m=SEATING_SD_M, ipd_m: float | None = None, ipd_sd
     return C0, S0
 
 
-def apply_eye_prior(result: dict, *, device: dict | None = None, seating_sd_m=SEATING_SD_M) -> dict:
-    """Replace both eyes' ``rotation_center_m``/``_sd_m``/``_cov_m2`` in a SPAAM result (after
-    :func:`calibration.uncertainty.add_total_uncertainty`) by the joint posterior, keeping the
-    measured ones as ``rotation_center_measured_m``/``..._measured_sd_m``/``..._measured_cov_m2`` and
-    the prior as ``rotation_center_prior_m``/``..._prior_sd_m``; ``ipd_mm``/``ipd_sd_mm`` follow
-    (``ipd_measured_mm``/``ipd_measured_sd_mm`` kept). ``device``: what the headset reported
-    (:func:`calibration.capture.capture_device`: its IPD setting and stated accuracy), the IPD
-    prior where it has both. For predictions, ``rotation_center_joint_jacobian`` (6, 14: both
-    centres' response to both screens' parameters) and ``rotation_center_joint_noise_cov_m2`` (6, 6:
-    the rest of the posterior's error). Returns ``result`` with ``eye_prior`` (what was used) and,
-    where the measurement contradicts the prior, a warning in ``warnings``."""
+def eye_posterior(centers_m, covs_m2, *, cross_cov_m2=None, jacobians=None, noise_covs_m2=None,
+                  ipd_mm: float | None = None, ipd_sd_mm: float | None = None, device: dict | None = None,
+                  seating_sd_m=SEATING_SD_M):
+    """The joint posterior of both eyes' centres of rotation (a
+    :class:`calibration.station.EyePosterior`), or None where a centre or its covariance is missing
+    or not finite. ``centers_m``/``covs_m2``: per eye (left, right) SPAAM's C and its total
+    covariance; ``cross_cov_m2``: their left-right covariance (3, 3); ``jacobians``/``noise_covs_m2``:
+    per eye C's response to its screen (3, 7) and its noise covariance, for predictions (None: left
+    out); ``ipd_mm``/``ipd_sd_mm``: SPAAM's IPD and its sd (None: no IPD). ``device``: what the
+    headset reported (:func:`calibration.capture.capture_device`: its IPD setting and stated
+    accuracy), the IPD prior where it has both."""
+    from calibration.station import EyePosterior, EyePosteriorEye, _frozen_map
+
     Cm, Sm = [], np.zeros((6, 6))
-    for i, e in enumerate(EYES):
-        rec = result["eyes"].get(e)
-        if rec is None or rec.get("rotation_center_cov_m2") is None:
-            return result
-        C = np.asarray(rec["rotation_center_m"], float)
-        S = np.asarray(rec["rotation_center_cov_m2"], float).reshape(3, 3)
+    for i, (C, S) in enumerate(zip(centers_m, covs_m2)):
+        if C is None or S is None:
+            return None
+        C = np.asarray(C, float)
+        S = np.asarray(S, float).reshape(3, 3)
         if not (np.all(np.isfinite(C)) and np.all(np.isfinite(S))):
-            return result
+            return None
         Cm.append(C)
         Sm[3 * i:3 * i + 3, 3 * i:3 * i + 3] = S
     Cm = np.concatenate(Cm)
-    X = result.get("rotation_center_cross_cov_m2")
+    X = cross_cov_m2
     if X is not None:
         Sm[:3, 3:] = np.asarray(X, float).reshape(3, 3)
         Sm[3:, :3] = Sm[:3, 3:].T
@@ -142,15 +143,16 @@ def apply_eye_prior(result: dict, *, device: dict | None = None, seating_sd_m=SE
     C_post = S_post @ (S0_inv @ C0 + Sm_inv @ Cm)
     d = Cm - C0
     maha = float(np.sqrt(d @ np.linalg.solve(Sm + S0, d)))
+    warning = None
     if maha > DISAGREEMENT_SD:
-        result.setdefault("warnings", []).append(
-            f"SPAAM's centres of rotation are {maha:.1f} sd from where the prior puts any user "
-            f"({np.round(d * 1e3, 1).tolist()} mm, left then right): check the session; the posterior leans on "
-            "the measurement where it is strong")
+        warning = (f"SPAAM's centres of rotation are {maha:.1f} sd from where the prior puts any user "
+                   f"({np.round(d * 1e3, 1).tolist()} mm, left then right): check the session; the posterior leans on "
+                   "the measurement where it is strong")
     K = S_post @ Sm_inv
     I_K = np.eye(6) - K
-    jac = [result["eyes"][e].get("rotation_center_display_jacobian") for e in EYES]
-    noise = [result["eyes"][e].get("rotation_center_noise_cov_m2") for e in EYES]
+    jac = list(jacobians) if jacobians is not None else [None, None]
+    noise = list(noise_covs_m2) if noise_covs_m2 is not None else [None, None]
+    joint_jac = joint_noise = None
     if all(j is not None for j in jac) and all(n is not None for n in noise):
         # C_post - C_true = K J e_display + K e_noise + (I - K) e_prior: what predictions draw
         Jd = np.zeros((6, 14))
@@ -158,35 +160,97 @@ def apply_eye_prior(result: dict, *, device: dict | None = None, seating_sd_m=SE
         Jd[3:, 7:] = np.asarray(jac[1], float).reshape(3, 7)
         Sn = np.zeros((6, 6))
         Sn[:3, :3], Sn[3:, 3:] = (np.asarray(n, float).reshape(3, 3) for n in noise)
-        result["rotation_center_joint_jacobian"] = K @ Jd
-        result["rotation_center_joint_noise_cov_m2"] = K @ Sn @ K.T + I_K @ S0 @ I_K.T
+        joint_jac = K @ Jd
+        joint_noise = K @ Sn @ K.T + I_K @ S0 @ I_K.T
+    eyes = {}
     for i, e in enumerate(EYES):
-        rec = result["eyes"][e]
         sl = slice(3 * i, 3 * i + 3)
-        rec.update({"rotation_center_measured_m": Cm[sl], "rotation_center_measured_sd_m": np.sqrt(np.diag(Sm[sl, sl])),
-                    "rotation_center_measured_cov_m2": Sm[sl, sl],
-                    "rotation_center_eye_model_sd_m": np.sqrt(np.diag(_eye_model_cov()[sl, sl])), "rotation_center_prior_m": C0[sl],
-                    "rotation_center_prior_sd_m": np.sqrt(np.diag(S0[sl, sl])),
-                    "rotation_center_m": C_post[sl], "rotation_center_sd_m": np.sqrt(np.diag(S_post[sl, sl])),
-                    "rotation_center_cov_m2": S_post[sl, sl], "prior_weight": I_K.diagonal()[sl]})
-    result["rotation_center_cross_cov_m2"] = S_post[:3, 3:]
-    if "ipd_mm" in result:
+        eyes[e] = EyePosteriorEye(rotation_center_m=C_post[sl], sd_m=np.sqrt(np.diag(S_post[sl, sl])),
+                                  cov_m2=S_post[sl, sl], measured_m=Cm[sl], measured_sd_m=np.sqrt(np.diag(Sm[sl, sl])),
+                                  measured_cov_m2=Sm[sl, sl],
+                                  eye_model_sd_m=np.sqrt(np.diag(_eye_model_cov()[sl, sl])), prior_m=C0[sl],
+                                  prior_sd_m=np.sqrt(np.diag(S0[sl, sl])), prior_weight=I_K.diagonal()[sl])
+    post_ipd = post_ipd_sd = None
+    if ipd_mm is not None:
         a = np.zeros(6)
         a[0], a[3] = -1.0, 1.0
         Si_inv = np.linalg.inv(Sm_ipd)
         S_ipd = np.linalg.inv(S0_inv + Si_inv)
         C_ipd = S_ipd @ (S0_inv @ C0 + Si_inv @ Cm)
-        result["ipd_measured_mm"] = result["ipd_mm"]
-        result["ipd_measured_sd_mm"] = result.get("ipd_sd_mm")
-        result["ipd_mm"] = float(result["ipd_mm"] + a @ (C_ipd - Cm) * 1e3)
-        result["ipd_sd_mm"] = float(np.sqrt(max(a @ S_ipd @ a, 0.0)) * 1e3)
+        post_ipd = float(ipd_mm + a @ (C_ipd - Cm) * 1e3)
+        post_ipd_sd = float(np.sqrt(max(a @ S_ipd @ a, 0.0)) * 1e3)
     # what joint_prior used: the device's setting where given, its stated sd else the population's
     used_ipd = ipd_m if ipd_m is not None else ADULTS.ipd_mean_m
     used_sd = ipd_sd_m if (ipd_m is not None and ipd_sd_m is not None) else ADULTS.ipd_sd_m
-    result["eye_prior"] = {"ipd_mm": used_ipd * 1e3, "ipd_sd_mm": used_sd * 1e3,
-                           "ipd_from": ("the adult population" if ipd_m is None else
-                                        "the device's IPD setting" + ("" if ipd_sd_m is not None else
-                                                                       " with the population's sd")),
-                           "nc_mean_mm": ADULTS.nc_mean_m * 1e3, "seating_sd_mm": [x * 1e3 for x in seating_sd_m],
-                           "source": "calibration.posterior"}
-    return result
+    used = {"ipd_mm": used_ipd * 1e3, "ipd_sd_mm": used_sd * 1e3,
+            "ipd_from": ("the adult population" if ipd_m is None else
+                         "the device's IPD setting" + ("" if ipd_sd_m is not None else " with the population's sd")),
+            "nc_mean_mm": ADULTS.nc_mean_m * 1e3, "seating_sd_mm": [x * 1e3 for x in seating_sd_m],
+            "source": "calibration.posterior"}
+    return EyePosterior(_frozen_map(eyes), S_post[:3, 3:], joint_jac, joint_noise, post_ipd, post_ipd_sd,
+                        ipd_mm, ipd_sd_mm if ipd_mm is not None else None, _frozen_map(used), warning)
+
+
+def with_eye_prior(cal, *, device: dict | None = None, seating_sd_m=SEATING_SD_M):
+    """A new :class:`calibration.station.EyeCalibration`: ``cal`` (with its total uncertainty:
+    :func:`calibration.uncertainty.with_total_uncertainty`) with the eye prior's posterior
+    (:func:`eye_posterior`); ``cal`` itself where it lacks an eye or the uncertainty. ``cal`` is
+    unchanged."""
+    from calibration.station import replace
+
+    unc = cal.uncertainty
+    if unc is None or any(e not in cal.eyes or e not in unc.eyes for e in EYES):
+        return cal
+    post = eye_posterior([cal.eyes[e].rotation_center_m for e in EYES], [unc.eyes[e].cov_m2 for e in EYES],
+                         cross_cov_m2=unc.cross_cov_m2, jacobians=[unc.eyes[e].display_jacobian for e in EYES],
+                         noise_covs_m2=[unc.eyes[e].noise_cov_m2 for e in EYES], ipd_mm=cal.ipd_mm,
+                         ipd_sd_mm=unc.ipd_sd_mm, device=device, seating_sd_m=seating_sd_m)
+    return cal if post is None else replace(cal, prior=post)
+
+
+def apply_eye_prior(result: dict, *, device: dict | None = None, seating_sd_m=SEATING_SD_M) -> dict:
+    """The same posterior as :func:`with_eye_prior` on a SPAAM result in its JSON shape (the dict
+    :func:`arcal.calfile.calibration_record` takes, with the total uncertainty): a new dict whose
+    ``rotation_center_m``/``_sd_m``/``_cov_m2`` of both eyes are the joint posterior, keeping the
+    measured ones as ``rotation_center_measured_m``/``..._measured_sd_m``/``..._measured_cov_m2`` and
+    the prior as ``rotation_center_prior_m``/``..._prior_sd_m``; ``ipd_mm``/``ipd_sd_mm`` follow
+    (``ipd_measured_mm``/``ipd_measured_sd_mm`` kept). For predictions,
+    ``rotation_center_joint_jacobian`` (6, 14: both centres' response to both screens' parameters)
+    and ``rotation_center_joint_noise_cov_m2`` (6, 6: the rest of the posterior's error). It has
+    ``eye_prior`` (what was used) and, where the measurement contradicts the prior, a warning in
+    ``warnings``. ``result`` is unchanged (returned itself where an eye or its covariance is missing)."""
+    import copy
+
+    recs = [result["eyes"].get(e) for e in EYES]
+    if any(r is None for r in recs):
+        return result
+    post = eye_posterior([r.get("rotation_center_m") for r in recs], [r.get("rotation_center_cov_m2") for r in recs],
+                         cross_cov_m2=result.get("rotation_center_cross_cov_m2"),
+                         jacobians=[r.get("rotation_center_display_jacobian") for r in recs],
+                         noise_covs_m2=[r.get("rotation_center_noise_cov_m2") for r in recs],
+                         ipd_mm=result.get("ipd_mm"), ipd_sd_mm=result.get("ipd_sd_mm"), device=device,
+                         seating_sd_m=seating_sd_m)
+    if post is None:
+        return result
+    out = copy.deepcopy(result)
+    if post.warning is not None:
+        out.setdefault("warnings", []).append(post.warning)
+    if post.joint_jacobian is not None:
+        out["rotation_center_joint_jacobian"] = post.joint_jacobian
+        out["rotation_center_joint_noise_cov_m2"] = post.joint_noise_cov_m2
+    for e in EYES:
+        p = post.eyes[e]
+        out["eyes"][e].update({"rotation_center_measured_m": p.measured_m, "rotation_center_measured_sd_m": p.measured_sd_m,
+                               "rotation_center_measured_cov_m2": p.measured_cov_m2,
+                               "rotation_center_eye_model_sd_m": p.eye_model_sd_m, "rotation_center_prior_m": p.prior_m,
+                               "rotation_center_prior_sd_m": p.prior_sd_m, "rotation_center_m": p.rotation_center_m,
+                               "rotation_center_sd_m": p.sd_m, "rotation_center_cov_m2": p.cov_m2,
+                               "prior_weight": p.prior_weight})
+    out["rotation_center_cross_cov_m2"] = post.cross_cov_m2
+    if post.ipd_mm is not None:
+        out["ipd_measured_mm"] = post.ipd_measured_mm
+        out["ipd_measured_sd_mm"] = post.ipd_measured_sd_mm
+        out["ipd_mm"] = post.ipd_mm
+        out["ipd_sd_mm"] = post.ipd_sd_mm
+    out["eye_prior"] = dict(post.used)
+    return out

@@ -80,7 +80,8 @@ class SpaamModel:
     """One SPAAM model of the registry :data:`SPAAM_MODELS`: its name (the CLI's ``--model``, the
     calibration file's ``model``), parameter count, the fewest unique alignments it takes, whether
     it needs the measured display, whether it predicts through the centre of rotation and the eye
-    model (gaze-contingent: N moves with each fixation) rather than through its 3x4 P, and its fit
+    model (gaze-contingent: N moves with each fixation) rather than through its 3x4 P, whether it
+    fits the user's own nc (the fit's ``nc_m``, the file's ``nc_mm``), and its fit
     ``fit(al, screen, eye, eye_model, loo) -> SpaamFit``."""
 
     name: str
@@ -89,6 +90,7 @@ class SpaamModel:
     needs_display: bool
     gaze_contingent: bool
     fit: object = field(repr=False, compare=False)
+    fits_nc: bool = False
 
 
 def _registered_fit(name):
@@ -113,7 +115,8 @@ SPAAM_MODELS = (
     SpaamModel("full", 11, 7, needs_display=False, gaze_contingent=False, fit=_registered_fit("full")),
     SpaamModel("eye", 3, 3, needs_display=True, gaze_contingent=False, fit=_registered_fit("eye")),
     SpaamModel("gc-eye", 3, 3, needs_display=True, gaze_contingent=True, fit=_registered_fit("gc-eye")),
-    SpaamModel("gc-eye-nc", 4, 4, needs_display=True, gaze_contingent=True, fit=_registered_fit("gc-eye-nc")),
+    SpaamModel("gc-eye-nc", 4, 4, needs_display=True, gaze_contingent=True, fit=_registered_fit("gc-eye-nc"),
+               fits_nc=True),
 )
 MODELS = tuple(m.name for m in SPAAM_MODELS)
 MIN_ALIGNMENTS = {m.name: m.min_alignments for m in SPAAM_MODELS}

@@ -23,7 +23,7 @@ import numpy as np
 
 from arcal.conventions import EYES
 
-__all__ = ["total_spaam_uncertainty", "screen_fits_from_display_record", "add_total_uncertainty"]
+__all__ = ["total_spaam_uncertainty", "screen_fits_from_display_record", "total_uncertainty", "with_total_uncertainty"]
 
 #: Finite-difference steps of the screen parameters: centre (m), rotation vector (rad), log pitch.
 _STEPS = np.array([1e-4, 1e-4, 1e-4, 1e-5, 1e-5, 1e-5, 1e-5])
@@ -37,11 +37,11 @@ def total_spaam_uncertainty(sets: dict, fits: dict, screen_fits: dict | None, ey
     :class:`calibration.display.ScreenFit` (with its covariance) or None (no display term);
     ``cross_covariance``: (7, 7) covariance of the left screen's parameters with the right's.
     Returns also ``display_term``: the display's share of each sd, for the error budget."""
-    from calibration.spaam import fit_model, rotation_center_estimate
+    from calibration.spaam import fit_model, rotation_center_estimate, spaam_model
 
     noise = {e: np.diag(np.square(np.nan_to_num(np.asarray(fits[e].eye_position_sd_m, float)))) for e in EYES}
     C0 = {e: rotation_center_estimate(fits[e], eye_model, e) for e in EYES}
-    uses_display = screen_fits is not None and all(fits[e].model != "full" for e in EYES)
+    uses_display = screen_fits is not None and all(spaam_model(fits[e].model).needs_display for e in EYES)
     disp_cov = {e: np.zeros((3, 3)) for e in EYES}
     ipd_disp_var = 0.0
     Js = {}
@@ -116,21 +116,31 @@ def screen_fits_from_display_record(record: dict, screens: dict):
     return out, cross
 
 
-def add_total_uncertainty(result: dict, sets: dict, fits: dict, screen_fits: dict | None, eye_model, *,
-                          cross_covariance=None) -> dict:
-    """Write the total uncertainty into a SPAAM result (the dict ``calfile.calibration_record``
-    takes): per eye ``rotation_center_sd_m``, ``rotation_center_cov_m2``, ``rotation_center_display_sd_m``;
-    ``ipd_sd_mm``, ``ipd_display_sd_mm``; ``display_covariance`` where the display has one. Returns it."""
+def total_uncertainty(sets: dict, fits: dict, screen_fits: dict | None, eye_model, *,
+                      cross_covariance=None):
+    """:func:`total_spaam_uncertainty` as a :class:`calibration.station.TotalUncertainty`, with the
+    display's covariances where ``screen_fits`` has them."""
+    from calibration.station import EyeUncertainty, TotalUncertainty, _frozen_map
+
     unc = total_spaam_uncertainty(sets, fits, screen_fits, eye_model, cross_covariance=cross_covariance)
-    for e in EYES:
-        result["eyes"][e].update(unc["eyes"][e])
-        result["eyes"][e]["rotation_center_display_sd_m"] = unc["display_term"][e]
-    result["ipd_sd_mm"] = unc["ipd_sd_mm"]
-    if unc["rotation_center_cross_cov_m2"] is not None:
-        result["rotation_center_cross_cov_m2"] = unc["rotation_center_cross_cov_m2"]
-    result["ipd_display_sd_mm"] = unc["ipd_display_term_mm"]
+    eyes = {e: EyeUncertainty(unc["eyes"][e]["rotation_center_sd_m"], unc["eyes"][e]["rotation_center_cov_m2"],
+                              unc["eyes"][e]["rotation_center_noise_cov_m2"],
+                              unc["eyes"][e].get("rotation_center_display_jacobian"), unc["display_term"][e])
+            for e in EYES}
+    disp_cov = disp_cross = None
     if screen_fits:
-        result["display_covariance"] = {e: screen_fits[e].covariance for e in EYES}
+        disp_cov = _frozen_map({e: screen_fits[e].covariance for e in EYES})
         if cross_covariance is not None:
-            result["display_cross_covariance"] = np.asarray(cross_covariance, float)
-    return result
+            disp_cross = np.asarray(cross_covariance, float)
+    return TotalUncertainty(_frozen_map(eyes), unc["ipd_sd_mm"], unc["ipd_display_term_mm"],
+                            unc["rotation_center_cross_cov_m2"], disp_cov, disp_cross, unc["display_propagated"])
+
+
+def with_total_uncertainty(cal, sets: dict, screen_fits: dict | None, eye_model, *, cross_covariance=None):
+    """A new :class:`calibration.station.EyeCalibration`: ``cal`` (both eyes fitted in this process)
+    with its :func:`total_uncertainty`; ``cal`` is unchanged. ``sets``: eye -> the alignments fitted;
+    ``screen_fits``: eye -> a display fit with its covariance, or None (no display term)."""
+    from calibration.station import replace
+
+    return replace(cal, uncertainty=total_uncertainty(sets, cal.fits, screen_fits, eye_model,
+                                                      cross_covariance=cross_covariance))

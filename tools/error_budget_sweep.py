@@ -58,10 +58,11 @@ def _run_task(k: int) -> dict:
     from arcal.conventions import EYES
     from arcal.modes import TUNING_NOISE_ARCMIN, TrackerSettings, build_render_configs
     from arcal.pipeline.alignment import predict_alignment
-    from arcal.pipeline.demo import calibrate_station_camera, measure_and_fit
+    from arcal.pipeline.demo import run_station
     from arcal.pipeline.evaluate import evaluate
     from arcal.profiles import load_headset, load_station, load_user
     from calibration.capture import load_capture
+    from calibration.station import camera_stage
     from simulation.station import simulate_station
     from simulation.truth import load_capture_truth
 
@@ -75,19 +76,20 @@ def _run_task(k: int) -> dict:
         station = load_station("default")
         simulate_station(headset, user, station, td / "cap", seed=1000 + k, quiet=True)
         cap = load_capture(td / "cap")
-        cam = calibrate_station_camera(cap, quiet=True)
+        cam = camera_stage(cap, quiet=True)
         (td / "cam.cameramodel").write_text(cam.cameramodel_text())
-        meas, cal_rec, fits, eyes = measure_and_fit(cap, cam.model, td, camera_path=td / "cam.cameramodel", quiet=True)
+        disp, eyes, _ = run_station(cap, cam.model, td, camera_path=td / "cam.cameramodel", quiet=True)
         cal = load_calibration(td / "calibration.json")
+        unc, post = eyes.uncertainty, eyes.prior
         # --- the check: truth read only from here on
         t_headset, t_user, truth = load_capture_truth(td / "cap")
         row = {"task": k, "headset": hs_name, "unit": k, "user_ipd_mm": t_user.ipd_m * 1e3,
                "user_nc_mm": t_user.model.nc_m * 1e3,
                "user_alpha_deg": [math.degrees(t_user.model.alpha_nasal_rad), math.degrees(t_user.model.alpha_inferior_rad)],
                "eye_position_mm": [x * 1e3 for x in truth["frames"]["eyes_origin_in_headset_m"]],
-               "slip_mm": [x * 1e3 for x in truth["frames"]["slip_m"]], "spaam_model": fits["left"].model}
+               "slip_mm": [x * 1e3 for x in truth["frames"]["slip_m"]], "spaam_model": eyes.eyes["left"].model}
         for i, e in enumerate(EYES):
-            f = meas.left if e == "left" else meas.right
+            f = disp.fit(e)
             d_true = truth["display"][e]["distance_m"]
             row[f"d_{e}_error_mm"] = (f.distance_m - d_true) * 1e3
             row[f"d_{e}_sd_mm"] = f.distance_sd_m * 1e3
@@ -95,13 +97,14 @@ def _run_task(k: int) -> dict:
             cen_err = (f.screen.center_m - np.asarray(truth["display"][e]["center_m"])) * 1e3
             row[f"screen_{e}_center_error_mm"] = cen_err.tolist()
             row[f"screen_{e}_center_sd_mm"] = (f.center_sd_m * 1e3).tolist()
-            C = np.asarray(cal["raw"]["eyes"][e]["rotation_center_m"])
+            C = np.asarray(eyes.rotation_centers_m[e])
             Ct = np.asarray(truth["user"]["rotation_centers_m"][i])
             row[f"C_{e}_error_mm"] = ((C - Ct) * 1e3).tolist()
-            row[f"C_{e}_sd_mm"] = (np.asarray(cal["raw"]["eyes"][e]["rotation_center_sd_m"]) * 1e3).tolist()
-            row[f"C_{e}_display_sd_mm"] = (np.asarray(cal["raw"]["eyes"][e]["rotation_center_display_sd_m"]) * 1e3).tolist()
-        row["ipd_error_mm"] = cal["raw"]["ipd_mm"] - t_user.ipd_m * 1e3
-        row["ipd_sd_mm"] = cal["raw"]["ipd_sd_mm"]
+            sd = post.eyes[e].sd_m if post is not None else unc.eyes[e].sd_m
+            row[f"C_{e}_sd_mm"] = (np.asarray(sd) * 1e3).tolist()
+            row[f"C_{e}_display_sd_mm"] = (np.asarray(unc.eyes[e].display_sd_m) * 1e3).tolist()
+        row["ipd_error_mm"] = eyes.final_ipd_mm - t_user.ipd_m * 1e3
+        row["ipd_sd_mm"] = post.ipd_sd_mm if post is not None else unc.ipd_sd_mm
         # scored against the capture's truth, analytic, as `arcal score --capture --analytic-only`
         tracker = TrackerSettings()
         configs = build_render_configs(MODES, nominal=t_headset.nominal_display(), true_viewer=t_user.viewer(),

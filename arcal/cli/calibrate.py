@@ -21,6 +21,12 @@ from arcal.progress import progress as _progress
 from arcal.progress import progress_done as _done
 
 
+#: ``--model``'s choices: the names of :data:`calibration.spaam.SPAAM_MODELS` and auto, spelled here
+#: because building the parser imports no calibration module (scipy); tests/test_station_layer.py
+#: holds the two equal.
+SPAAM_MODEL_CHOICES = ("full", "eye", "gc-eye", "gc-eye-nc", "auto")
+
+
 def register(sub):
     c = sub.add_parser("calibrate", help="calibrate the station camera, the display, the user's eyes")
     csub = c.add_subparsers(dest="what", metavar="WHAT", parser_class=type(c))
@@ -75,7 +81,7 @@ def register(sub):
                    help="CSV (eye,u_px,v_px,x_m,y_m,z_m[,fx_m,fy_m,fz_m]), a capture folder, or with --format itoh "
                         "a session folder; several are pooled")
     add_spaam_input_flags(s)
-    s.add_argument("--model", default="auto", choices=("full", "eye", "gc-eye", "gc-eye-nc", "auto"),
+    s.add_argument("--model", default="auto", choices=SPAAM_MODEL_CHOICES,
                    help="SPAAM model (default auto: every model the data allow, the best by --select)")
     s.add_argument("--select", default="loo", choices=("loo", "cross-session"),
                    help="how auto chooses: leave-one-out RMS by unique alignment (default), or with several "
@@ -468,23 +474,6 @@ def load_spaam_inputs(args, paths, *, fmt: str | None = None, rows_up: bool | No
     return inp
 
 
-def _pooled(inp: SpaamInputs) -> dict:
-    from calibration.spaam import Alignments
-
-    out = {}
-    for eye in EYES:
-        parts = [s[eye] for s in inp.sessions.values() if eye in s]
-        if parts:
-            out[eye] = Alignments(np.vstack([a.q_px for a in parts]), np.vstack([a.X_m for a in parts]),
-                                  np.vstack([a.F_m for a in parts]))
-    return out
-
-
-def _screen_dict(s) -> dict:
-    return {"center_m": s.center_m, "R_head_screen": s.R_head_screen, "width_px": s.width_px,
-            "height_px": s.height_px, "pitch_m": s.pitch_m}
-
-
 def _simulated_capture(paths):
     """The capture folder read, where the one session is a capture folder (its manifest may record
     the profiles it was simulated from and what the headset reported: calibration.json records
@@ -496,18 +485,28 @@ def _simulated_capture(paths):
     return load_capture(paths[0], allow_missing_poses=True)
 
 
+def spaam_display(inp: SpaamInputs, display_path=None):
+    """The display the eye stage fits through (:class:`calibration.station.DisplayResult`), from
+    what :func:`load_spaam_inputs` read; None without one."""
+    from calibration.station import display_from_file, display_from_screens
+
+    if inp.display_source is None:
+        return None
+    if inp.display_source.get("kind") == "display.json":
+        return display_from_file(display_path, display=inp.display)
+    return display_from_screens(dict(inp.screens), inp.display_source)
+
+
 def cmd_spaam(args) -> int:
     from arcal.calfile import calibration_record, write_calibration
-    from calibration.evaluate import select_cross_session
-    from calibration.spaam import fit_auto, fit_model, ipd_from_fits, reprojection_rms_px, rotation_center_estimate
+    from calibration.spaam import spaam_model
+    from calibration.station import eye_stage
 
     if args.out:
         check_can_write(args.out, force=args.force)
     model = _eye_model(args)
     inp = load_spaam_inputs(args, args.alignments)
-    display = inp.display
-    src = ", ".join(str(p) for p in inp.paths.values())
-    if args.model not in ("full", "auto") and not inp.screens:
+    if args.model != "auto" and spaam_model(args.model).needs_display and not inp.screens:
         raise InputError(f"the {args.model} model needs the display: a display.json or a reference session",
                          field="--display")
     if args.select == "cross-session":
@@ -515,111 +514,66 @@ def cmd_spaam(args) -> int:
             raise InputError("chooses among models: use it with --model auto", field="--select")
         if len(inp.sessions) < 2:
             raise InputError("cross-session selection needs at least two sessions (give several)", field="--select")
-    sets = _pooled(inp)
-    eyes_out, warnings, reasons, fits = {}, [], {}, {}
-    for eye, al in sets.items():
-        screen = inp.screens.get(eye)
-        try:
-            if args.model == "auto" and args.select == "cross-session":
-                per = {n: s[eye] for n, s in inp.sessions.items() if eye in s}
-                if len(per) < 2:
-                    raise InputError(f"the {eye} eye is in only one session", field="--select")
-                best, results, why = select_cross_session(per, screen=screen, eye=eye, eye_model=model)
-                fit = fit_model(best, al, screen=screen, eye=eye, model=model)
-                reasons[eye] = why
-                eyes_out[eye] = fit.as_dict()
-                eyes_out[eye]["models"] = {k: None if r is None else {"median_px": r["median_px"], "max_px": r["max_px"],
-                                                                      "n_pairs": r["n_pairs"]} for k, r in results.items()}
-            elif args.model == "auto":
-                fit, allfits, why = fit_auto(al, screen=screen, eye=eye, model=model)
-                reasons[eye] = why
-                eyes_out[eye] = fit.as_dict()
-                eyes_out[eye]["models"] = {k: {"rms_px": f.rms_px, "loo_rms_px": f.loo_rms_px, "n_params": f.n_params,
-                                               "eye_position_m": f.eye_position_m} for k, f in allfits.items()}
-            else:
-                fit = fit_model(args.model, al, screen=screen, eye=eye, model=model)
-                eyes_out[eye] = fit.as_dict()
-        except DegenerateError as exc:
-            raise InputError(f"{eye} eye: {exc}", source=src) from None
-        fits[eye] = fit
-        eyes_out[eye]["rotation_center_m"] = rotation_center_estimate(fit, model, eye)
-        if screen is not None and inp.display_source["kind"] == "reference-session":
-            eyes_out[eye]["screen"] = _screen_dict(screen)
-        warnings += [f"{eye}: {w}" for w in fit.warnings]
-        if len(inp.sessions) == 1 and inp.ubitrack:
-            eyes_out[eye]["ubitrack_rms_px"] = reprojection_rms_px(next(iter(inp.ubitrack.values())), al.q_px, al.X_m)
-    chosen = {fits[e].model for e in fits}
-    out = {"model": chosen.pop() if len(chosen) == 1 else sorted(chosen), "eyes": eyes_out, "warnings": warnings,
-           "alignments_input": {"format": inp.fmt, "rows_up": inp.rows_up,
-                                "flip_height_px": inp.flip_height_px if inp.rows_up else None,
-                                "sessions": list(inp.sessions), "select": args.select if args.model == "auto" else None},
-           "display_source": inp.display_source}
     from calibration.capture import capture_device, capture_profiles
 
     cap = _simulated_capture(args.alignments)
-    prof = capture_profiles(cap) if cap is not None else None
-    if prof:
-        out["profiles"] = prof
-    if reasons:
-        out["reasons"] = reasons
-    if "left" in fits and "right" in fits:
-        # the no-parallax separation at straight-ahead gaze, through the eye model
-        out["ipd_mm"] = ipd_from_fits(fits, model) * 1e3
-        # total uncertainty: the fits' noise plus the measured display's covariance (display.json)
-        from calibration.uncertainty import add_total_uncertainty, screen_fits_from_display_record
-
-        sfits = cross = None
-        if inp.display_source and inp.display_source.get("kind") == "display.json":
-            from arcal.calfile import read_json
-
-            sfits, cross = screen_fits_from_display_record(read_json(args.display, kind="display", field="--display"),
-                                                           {e: inp.screens[e] for e in inp.screens})
-        add_total_uncertainty(out, sets, fits, sfits, model, cross_covariance=cross)
-        if args.eye_prior == "on":
-            from calibration.posterior import apply_eye_prior
-
-            apply_eye_prior(out, device=capture_device(cap) if cap is not None else None)
+    cal = eye_stage(inp.sessions, spaam_display(inp, args.display), eye_model=model, model=args.model,
+                    select=args.select, alignments_input={"format": inp.fmt, "rows_up": inp.rows_up,
+                                                          "flip_height_px": inp.flip_height_px},
+                    profiles=capture_profiles(cap) if cap is not None else None, ubitrack=inp.ubitrack,
+                    device=capture_device(cap) if cap is not None else None, eye_prior=args.eye_prior == "on",
+                    source=", ".join(str(p) for p in inp.paths.values()))
     if args.out:
         names = list(inp.paths.values())
         ins = {"alignments": names[0]} if len(names) == 1 else {f"alignments_{i + 1}": p for i, p in enumerate(names)}
-        cal = calibration_record(out, display=display, eye_model=model, inputs=dict(**ins, display=args.display))
-        write_calibration(args.out, cal, force=args.force)
+        rec = calibration_record(cal, display=inp.display, eye_model=model, inputs=dict(**ins, display=args.display))
+        write_calibration(args.out, rec, force=args.force)
+    out = cal.as_dict()
+    if args.out:
         out["out"] = args.out
+    return emit(out, args, _spaam_text(cal, args.out))
+
+
+def _spaam_text(cal, written=None) -> str:
+    """The eye stage's result (:class:`calibration.station.EyeCalibration`) as ``calibrate spaam`` prints it."""
     rows = []
-    for eye, f in fits.items():
+    ub = any(r.ubitrack_rms_px is not None for r in cal.eyes.values())
+    for eye, r in cal.eyes.items():
+        f = r.fit
         n = str(f.n) if f.n_given in (None, f.n) else f"{f.n} ({f.n_given} given)"
         rows.append([eye, f.model, n, f"{f.rms_px:.3f}",
                      "-" if f.loo_rms_px is None else f"{f.loo_rms_px:.3f}", f"{f.condition_number:.3g}",
                      tuple(np.round(f.eye_position_m * 1e3, 2)),
                      "-" if f.eye_position_sd_m is None else tuple(np.round(f.eye_position_sd_m * 1e3, 2))]
-                    + ([f"{eyes_out[eye]['ubitrack_rms_px']:.3f}"] if "ubitrack_rms_px" in eyes_out[eye] else []))
+                    + ([f"{r.ubitrack_rms_px:.3f}"] if r.ubitrack_rms_px is not None else []))
     headers = ["eye", "model", "n", "RMS (px)", "LOO RMS (px)", "cond", "eye position (mm)", "sd (mm)"] + \
-              (["Ubitrack RMS (px)"] if any("ubitrack_rms_px" in e for e in eyes_out.values()) else [])
+              (["Ubitrack RMS (px)"] if ub else [])
     text = format_table(rows, headers)
     text += "\nRMS: per alignment, the length of the 2-D pixel error"
-    if "ipd_mm" in out:
-        sd = f" +- {out['ipd_sd_mm']:.2f}" if out.get("ipd_sd_mm") is not None else ""
-        text += f"\nIPD {out['ipd_mm']:.2f}{sd} mm (no-parallax separation at straight-ahead gaze"
-        text += (f"; SPAAM alone {out['ipd_measured_mm']:.2f} mm)" if "ipd_measured_mm" in out else ")")
-    if "eye_prior" in out:
+    post, unc = cal.prior, cal.uncertainty
+    if cal.ipd_mm is not None:
+        ipd_sd = post.ipd_sd_mm if post is not None else (unc.ipd_sd_mm if unc is not None else None)
+        sd = f" +- {ipd_sd:.2f}" if ipd_sd is not None else ""
+        text += f"\nIPD {cal.final_ipd_mm:.2f}{sd} mm (no-parallax separation at straight-ahead gaze"
+        text += (f"; SPAAM alone {post.ipd_measured_mm:.2f} mm)" if post is not None else ")")
+    if post is not None:
         for eye in EYES:
-            e = out["eyes"].get(eye, {})
-            if "rotation_center_measured_m" in e:
-                c = np.round(np.asarray(e["rotation_center_m"]) * 1e3, 2)
-                sd = np.round(np.asarray(e["rotation_center_sd_m"]) * 1e3, 2)
+            if eye in post.eyes:
+                c = np.round(np.asarray(post.eyes[eye].rotation_center_m) * 1e3, 2)
+                sd = np.round(np.asarray(post.eyes[eye].sd_m) * 1e3, 2)
                 text += (f"\n{eye} centre of rotation with the eye prior: ({c[0]:g}, {c[1]:g}, {c[2]:g}) +- "
                          f"({sd[0]:g}, {sd[1]:g}, {sd[2]:g}) mm (calibration.json rotation_center_m; the table is SPAAM alone)")
-    for eye, why in reasons.items():
+    for eye, why in (cal.reasons or {}).items():
         if "compared" in why:
             text += f"\n{eye}: {why['compared']}"
         for k, r in why.items():
             if k != "compared":
                 text += f"\n{eye} {k}: {r}"
-    for w in warnings:
+    for w in cal.all_warnings:
         text += f"\nwarning: {w}"
-    if args.out:
-        text += f"\nwrote {args.out}"
-    return emit(out, args, text)
+    if written:
+        text += f"\nwrote {written}"
+    return text
 
 
 # -- station --------------------------------------------------------------------------------------

@@ -19,11 +19,9 @@ from arcal.io import atomic_write_json, check_can_write, to_jsonable
 
 __all__ = ["register"]
 
-_MODELS = ("full", "eye", "gc-eye", "gc-eye-nc", "auto")
-
 
 def register(sub):
-    from arcal.cli.calibrate import add_spaam_input_flags
+    from arcal.cli.calibrate import SPAAM_MODEL_CHOICES, add_spaam_input_flags
 
     e = sub.add_parser("evaluate", help="held-out and cross-session errors of SPAAM calibrations")
     esub = e.add_subparsers(dest="what", metavar="WHAT", parser_class=type(e))
@@ -38,7 +36,7 @@ def register(sub):
     s.add_argument("--calibration", help="calibration.json to evaluate (arcal calibrate spaam --out)")
     s.add_argument("--cross", nargs="+", metavar="SESSION",
                    help="two or more sessions: train on each, test on every other")
-    s.add_argument("--model", choices=_MODELS,
+    s.add_argument("--model", choices=SPAAM_MODEL_CHOICES,
                    help="with --cross: the model to train (auto: chosen by --select; with cross-session selection "
                         "the model for each test session is chosen on the other sessions only)")
     s.add_argument("--select", default="cross-session", choices=("loo", "cross-session"),
@@ -103,6 +101,7 @@ def _calibrated_eyes(raw, display, src):
     from arcal.calfile import screen_from_dict
     from arcal.eye import EyeModel
     from calibration.evaluate import CalibratedEye
+    from calibration.spaam import spaam_model
 
     em = raw.get("eye_model") or {}
     try:
@@ -116,14 +115,16 @@ def _calibrated_eyes(raw, display, src):
         if eye not in ("left", "right") or not isinstance(d, dict):
             continue
         model = d.get("model", "full")
-        if model not in ("full", "full-dlt", "eye", "gc-eye", "gc-eye-nc"):
-            raise InputError(f"unknown SPAAM model {model!r}", source=src, field=f"eyes.{eye}.model")
+        try:
+            spec = spaam_model(model)
+        except ArcalValueError:
+            raise InputError(f"unknown SPAAM model {model!r}", source=src, field=f"eyes.{eye}.model") from None
         P = _mat(d, "P", (3, 4), src, f"eyes.{eye}.P")
         nm = float(np.linalg.norm(P[:, :3]))
         if not (nm > 0 and abs(np.linalg.det(P[:, :3])) > 1e-12 * nm ** 3):
             raise InputError("singular (the centre of projection at infinity)", source=src, field=f"eyes.{eye}.P")
         C = screen = m = None
-        if model in ("gc-eye", "gc-eye-nc"):
+        if spec.gaze_contingent:
             C = _mat(d, "eye_position_m", (3,), src, f"eyes.{eye}.eye_position_m")
             if isinstance(d.get("screen"), dict):
                 screen = screen_from_dict(d["screen"], source=src, prefix=f"eyes.{eye}.screen.")
@@ -132,7 +133,7 @@ def _calibrated_eyes(raw, display, src):
             else:
                 raise InputError(f"a {model} calibration needs its display", source=src, field="display")
             m = base
-            if model == "gc-eye-nc":
+            if spec.fits_nc:
                 nc_eye = float(_mat(d, "nc_mm", (), src, f"eyes.{eye}.nc_mm")) * 1e-3
                 if not (0 < nc_eye <= 0.02):
                     raise InputError("implausible nc", source=src, field=f"eyes.{eye}.nc_mm")
@@ -213,7 +214,9 @@ def _cross(args):
         raise InputError("needs at least two sessions", field="--cross")
     model = _eye_model(args)
     inp = load_spaam_inputs(args, args.cross)
-    if args.model in ("eye", "gc-eye", "gc-eye-nc") and not inp.screens:
+    from calibration.spaam import spaam_model
+
+    if args.model != "auto" and spaam_model(args.model).needs_display and not inp.screens:
         raise InputError(f"the {args.model} model needs the display: a display.json or a reference session",
                          field="--display")
     eyes = sorted({e for s in inp.sessions.values() for e in s})

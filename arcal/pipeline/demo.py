@@ -11,7 +11,7 @@ import math
 import time
 from pathlib import Path
 
-from arcal.calfile import calibration_record, display_record, load_calibration, provenance, write_calibration, write_display
+from arcal.calfile import calibration_record, load_calibration, provenance, write_calibration, write_display
 from arcal.conventions import EYES
 from arcal.errors import DegenerateError, InputError
 from arcal.io import atomic_output_dir
@@ -21,7 +21,7 @@ from arcal.pipeline.report import write_report
 from arcal.progress import progress, progress_done
 from arcal.profiles import HeadsetProfile, UserProfile, load_station
 
-__all__ = ["run_demo", "run_score", "calibrate_station_camera", "measure_and_fit", "quality_known", "DEFAULT_DEPTHS_M",
+__all__ = ["run_demo", "run_score", "calibrate_station_camera", "run_station", "measure_and_fit", "quality_known", "DEFAULT_DEPTHS_M",
            "DEFAULT_MODES"]
 
 DEFAULT_DEPTHS_M = (0.5, 1.0, 1.5, 2.0)
@@ -219,85 +219,71 @@ def _calibrate_camera_here(cap, model_path: Path, quiet: bool) -> dict:
     return _written(calibrate_station_camera(cap, quiet=quiet), model_path)
 
 
-def quality_known(meas, fits) -> dict:
+def quality_known(display, eyes) -> dict:
     """What the calibration computed that the report's quality section would compute again
     (:func:`arcal.pipeline.report.calibration_quality`'s ``known``): the display views' detections
-    (``meas``: :func:`calibration.display.measure_display`), the SPAAM fits' residuals and
-    leave-one-out errors (``fits``: eye -> SpaamFit)."""
-    return {"display_detections": meas.detections,
+    and the SPAAM fits' residuals and leave-one-out errors. ``display``: the display stage's result
+    (:class:`calibration.station.DisplayResult`) or its measurement
+    (:func:`calibration.display.measure_display`); ``eyes``: the eye stage's result
+    (:class:`calibration.station.EyeCalibration`) or its fits (eye -> SpaamFit)."""
+    fits = eyes.fits if hasattr(eyes, "fits") else eyes
+    return {"display_detections": display.detections,
             "spaam_fits": {e: {"model": f.model, "residuals_px": f.residuals_px, "loo_px": f.loo_errors_px}
                            for e, f in fits.items()}}
 
 
 def calibrate_station_camera(cap, *, quiet: bool = False):
     """The station camera's intrinsics (mrcal) from the ChArUco corners in the capture's intrinsics
-    images. Returns :func:`calibration.camera.calibrate_camera`'s result."""
-    from calibration.camera import calibrate_camera
-    from calibration.capture import read_image
-    from targets.charuco import detect_charuco
+    images. Returns :func:`calibration.camera.calibrate_camera`'s result (the camera stage's
+    :attr:`calibration.station.CameraResult.calibration`)."""
+    from calibration.station import camera_stage
 
-    dets = []
-    for i, p in enumerate(cap.intrinsics_images):
-        progress(f"camera: corners {i + 1}/{len(cap.intrinsics_images)}", quiet=quiet)
-        dets.append(detect_charuco(read_image(p), cap.intrinsics_board, source=str(p)))
-    progress("camera: mrcal", quiet=quiet)
-    return calibrate_camera(dets, cap.intrinsics_board, cap.camera_size_px)
+    return camera_stage(cap, quiet=quiet).calibration
 
 
-def measure_and_fit(cap, camera_model, folder: Path, *, camera_path, timings: dict | None = None,
-                    quiet: bool = False, display_detections=None):
-    """Measure the display through the calibrated station camera, then fit SPAAM per eye; writes
-    ``folder/display.json`` and ``folder/calibration.json``. Returns ``(measurement, calibration
-    record, fits, eyes)``. ``camera_path`` is the camera model file recorded as an input;
-    ``display_detections``: :func:`calibration.display.detect_display_views` of ``cap``, made already."""
+def run_station(cap, camera_model, folder: Path, *, camera_path, timings: dict | None = None,
+                quiet: bool = False, display_detections=None):
+    """The display and eye stages of :mod:`calibration.station` on a capture, through the calibrated
+    station camera; writes ``folder/display.json`` and ``folder/calibration.json``. Returns
+    ``(DisplayResult, EyeCalibration, calibration record)``. ``camera_path`` is the camera model file
+    recorded as an input; ``display_detections``: :func:`calibration.display.detect_display_views`
+    of ``cap``, made already."""
     from arcal.eye import EyeModel
+    from arcal.io import final_path
     from calibration.alignments import read_alignments_csv
-    from calibration.display import measure_display
-    from calibration.spaam import fit_auto, ipd_from_fits, rotation_center_estimate
+    from calibration.capture import capture_device, capture_profiles
+    from calibration.station import display_stage, eye_stage
 
     timings = {} if timings is None else timings
     folder = Path(folder)
     t0 = time.perf_counter()
-    meas = measure_display(cap, camera_model, progress=lambda m: progress(m, quiet=quiet), detections=display_detections)
-    disp = display_record(meas.as_dict(), inputs=dict(captures=cap.folder, camera=camera_path))
-    write_display(folder / "display.json", disp)
+    disp_path = folder / "display.json"
+    disp = display_stage(cap, camera_model, progress=lambda m: progress(m, quiet=quiet), detections=display_detections,
+                         path=final_path(disp_path))
+    write_display(disp_path, disp.record(inputs=dict(captures=cap.folder, camera=camera_path)))
     timings["display_measurement"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
     progress("spaam: fitting", quiet=quiet)
-    sets = read_alignments_csv(cap.alignments)
     model = EyeModel()
-    eyes, fits, reasons = {}, {}, {}
-    for e in EYES:
-        fit, _, why = fit_auto(sets[e], screen=meas.display.screen(e), eye=e, model=model)
-        fits[e] = fit
-        reasons[e] = why
-        eyes[e] = {**fit.as_dict(), "rotation_center_m": rotation_center_estimate(fit, model, e)}
-    # total uncertainty: the fit's noise and the measured display's (calibration.uncertainty)
-    from calibration.uncertainty import add_total_uncertainty
-
-    from calibration.capture import capture_profiles
-
-    base = {"model": [f.model for f in fits.values()], "eyes": eyes, "reasons": reasons,
-            "ipd_mm": ipd_from_fits(fits, model) * 1e3}
-    prof = capture_profiles(cap)
-    if prof:
-        base["profiles"] = prof
-    result = add_total_uncertainty(base, sets, fits,
-                                   {"left": meas.left, "right": meas.right}, model,
-                                   cross_covariance=meas.cross_covariance if meas.intrinsics_cov is not None else None)
-    from calibration.posterior import apply_eye_prior
-
-    from calibration.capture import capture_device
-
     # never worse than no calibration: the posterior of C (docs/calibration.md)
-    apply_eye_prior(result, device=capture_device(cap))
-    cal = calibration_record(result,
-                             display=meas.display, eye_model=model,
-                             inputs=dict(alignments=cap.alignments, display=folder / "display.json"))
+    eyes = eye_stage({Path(cap.folder).name: read_alignments_csv(cap.alignments)}, disp, eye_model=model,
+                     profiles=capture_profiles(cap), device=capture_device(cap), source=str(cap.alignments))
+    cal = calibration_record(eyes, display=disp.display, eye_model=model,
+                             inputs=dict(alignments=cap.alignments, display=disp_path))
     write_calibration(folder / "calibration.json", cal)
     timings["spaam"] = time.perf_counter() - t0
-    return meas, cal, fits, eyes
+    return disp, eyes, cal
+
+
+def measure_and_fit(cap, camera_model, folder: Path, *, camera_path, timings: dict | None = None,
+                    quiet: bool = False, display_detections=None):
+    """:func:`run_station`, returned as ``(display measurement, calibration record, fits, eyes)``:
+    :func:`calibration.display.measure_display`'s result, the calibration file's content, eye ->
+    SpaamFit and eye -> that eye's record in the file."""
+    disp, eyes, cal = run_station(cap, camera_model, folder, camera_path=camera_path, timings=timings, quiet=quiet,
+                                  display_detections=display_detections)
+    return disp.measurement, cal, eyes.fits, cal["eyes"]
 
 
 def run_demo(out, *, headset: HeadsetProfile, user: UserProfile, station: str = "default", seed: int = 0,
@@ -350,23 +336,25 @@ def run_demo(out, *, headset: HeadsetProfile, user: UserProfile, station: str = 
             if made is None:
                 _submit(helper, _camera_section, model_path)  # made now, remembered there for the report
 
-            meas, cal, fits, eyes = measure_and_fit(cap, camera_model, tmp, camera_path=model_path,
-                                                    timings=timings, quiet=quiet, display_detections=dets)
+            disp, eyes, cal = run_station(cap, camera_model, tmp, camera_path=model_path, timings=timings,
+                                          quiet=quiet, display_detections=dets)
             progress_done(quiet=quiet)
 
             calibration = load_calibration(tmp / "calibration.json")
+            centers = eyes.rotation_centers_m
             station_summary = {
-                "display_distance_m": meas.distance_m, "display_distance_sd_m": meas.distance_sd_m,
+                "display_distance_m": disp.distance_m, "display_distance_sd_m": disp.distance_sd_m,
                 "display_distance_true_m": [truth["display"][e]["distance_m"] for e in EYES],
                 "camera_rms_px": cam["rms_px"], "camera_opencv_rms_px": cam["opencv_rms_px"],
-                "spaam_models": {e: fits[e].model for e in EYES}, "ipd_mm": cal["ipd_mm"], "ipd_true_mm": user.ipd_m * 1e3,
-                "rotation_centers_m": [eyes[e]["rotation_center_m"] for e in EYES],
+                "spaam_models": {e: eyes.eyes[e].model for e in EYES}, "ipd_mm": eyes.final_ipd_mm,
+                "ipd_true_mm": user.ipd_m * 1e3,
+                "rotation_centers_m": [centers[e] for e in EYES],
                 "rotation_centers_true_m": truth["user"]["rotation_centers_m"],
             }
             # The report's calibration-quality section reads the calibration outputs written above
             # and what the calibration computed (not detected and refitted again): the helper makes
             # it while this process scores. Same report; without a helper, here.
-            quality = _submit_quality(helper, tmp, quality_known(meas, fits))
+            quality = _submit_quality(helper, tmp, quality_known(disp, eyes))
             report = _score_into(tmp, headset=headset, user=user, calibration=calibration, modes=DEFAULT_MODES,
                                  depths_m=DEFAULT_DEPTHS_M, tracker=tracker, ipd_setting_m=user.ipd_setting_m,
                                  seed=seed, rendered=True, timings=timings, extra={"station": station_summary},

@@ -173,7 +173,7 @@ def run_task(spec: SweepSpec, camera_text: str, unit_index: int, user_index: int
 def _run_task(spec, camera_text, unit_index, user_index):
     from arcal.calfile import load_calibration
     from arcal.modes import TrackerSettings, build_render_configs
-    from arcal.pipeline.demo import measure_and_fit
+    from arcal.pipeline.demo import run_station
     from arcal.pipeline.evaluate import evaluate
     from calibration.capture import load_capture
     from simulation.station import simulate_station
@@ -201,11 +201,11 @@ def _run_task(spec, camera_text, unit_index, user_index):
         (td / "station.cameramodel").write_text(camera_text)
         try:
             cap = load_capture(td / "capture")
-            meas, cal, fits, eyes = measure_and_fit(cap, _camera_model(camera_text), td,
-                                                    camera_path=td / "station.cameramodel", quiet=True)
+            disp, eyes, _ = run_station(cap, _camera_model(camera_text), td, camera_path=td / "station.cameramodel",
+                                        quiet=True)
             calibration = load_calibration(td / "calibration.json")
-            measured = {"measured_display_distance_m": float(meas.distance_m), "measured_ipd_mm": float(cal["ipd_mm"]),
-                        "spaam_model": str(fits["left"].model)}
+            measured = {"measured_display_distance_m": float(disp.distance_m),
+                        "measured_ipd_mm": float(eyes.final_ipd_mm), "spaam_model": str(eyes.eyes["left"].model)}
         except ArcalError as exc:  # a unit or user the station cannot calibrate: the calibrated rows say why
             why = f"calibration failed: {str(exc).splitlines()[0]}"
     base.update({"measured_display_distance_m": float("nan"), "measured_ipd_mm": float("nan"), "spaam_model": "",
