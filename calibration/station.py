@@ -21,15 +21,14 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, field
-from types import MappingProxyType
 from typing import Mapping
 
 import numpy as np
 
 from arcal.conventions import EYES
-from arcal.errors import DegenerateError, InputError
+from arcal.errors import ArcalValueError, DegenerateError, InputError
 
-__all__ = ["CameraResult", "DisplayResult", "EyeResult", "EyeUncertainty", "TotalUncertainty", "EyePosteriorEye",
+__all__ = ["FrozenMap", "CameraResult", "DisplayResult", "EyeResult", "EyeUncertainty", "TotalUncertainty", "EyePosteriorEye",
            "EyePosterior", "EyeCalibration", "camera_stage", "display_stage", "display_from_file", "eye_stage",
            "read_eye_calibration"]
 
@@ -40,8 +39,39 @@ def _jsonable(obj):
     return to_jsonable(obj)
 
 
+class FrozenMap(Mapping):
+    """A read-only mapping (a copy of the dict given) that pickles, unlike ``MappingProxyType``:
+    results cross processes (the demo's helper, Dask's workers)."""
+
+    __slots__ = ("_d",)
+
+    def __init__(self, d=()):
+        object.__setattr__(self, "_d", dict(d))
+
+    def __getitem__(self, k):
+        return self._d[k]
+
+    def __iter__(self):
+        return iter(self._d)
+
+    def __len__(self):
+        return len(self._d)
+
+    def __repr__(self):
+        return f"FrozenMap({self._d!r})"
+
+    def __setattr__(self, k, v):
+        raise AttributeError("FrozenMap is read-only")
+
+    def __getstate__(self):
+        return self._d
+
+    def __setstate__(self, d):
+        object.__setattr__(self, "_d", d)
+
+
 def _frozen_map(d) -> Mapping | None:
-    return None if d is None else MappingProxyType(dict(d))
+    return None if d is None else FrozenMap(d)
 
 
 class _FileEqual:
@@ -141,7 +171,7 @@ class DisplayResult:
         from arcal.calfile import display_record
 
         if self.measurement is None:
-            raise InputError("only a measured display is written as display.json", field="display")
+            raise ArcalValueError("only a measured display is written as display.json")
         return display_record(self.measurement.as_dict(), inputs=inputs)
 
 

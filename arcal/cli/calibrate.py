@@ -354,10 +354,10 @@ def cmd_camera(args) -> int:
 
 
 def cmd_display(args) -> int:
-    from arcal.calfile import display_record, write_display
+    from arcal.calfile import write_display
     from calibration.camera import load_cameramodel
     from calibration.capture import load_capture
-    from calibration.display import measure_display
+    from calibration.station import display_stage
 
     check_can_write(args.out, force=args.force)
     model = load_cameramodel(args.camera)
@@ -368,19 +368,19 @@ def cmd_display(args) -> int:
         raise InputError(f"camera model is {tuple(model.imagersize())} px, the captures {cap.camera_size_px}",
                          source=str(args.camera), field="imagersize")
     try:
-        m = measure_display(cap, model, progress=_progress)
+        disp = display_stage(cap, model, progress=_progress, path=args.out)
     except DegenerateError as exc:
         raise InputError(str(exc), source=str(cap.folder)) from None
     finally:
         _done()
-    out = display_record(m.as_dict(), inputs=dict(captures=cap.folder, camera=args.camera))
+    out = disp.record(inputs=dict(captures=cap.folder, camera=args.camera))
     write_display(args.out, out, force=args.force)
-    rows = [[e, f"{getattr(m, e).distance_m:.4f}", f"{getattr(m, e).distance_sd_m * 1e3:.2f}",
-             f"{getattr(m, e).screen.pitch_m * 1e3:.5f}", tuple(np.round(getattr(m, e).screen.center_m * 1e3, 2)),
-             f"{getattr(m, e).rms_px:.3f}"] for e in EYES]
+    rows = [[e, f"{disp.fit(e).distance_m:.4f}", f"{disp.fit(e).distance_sd_m * 1e3:.2f}",
+             f"{disp.fit(e).screen.pitch_m * 1e3:.5f}", tuple(np.round(disp.fit(e).screen.center_m * 1e3, 2)),
+             f"{disp.fit(e).rms_px:.3f}"] for e in EYES]
     text = format_table(rows, ["eye", "d (m)", "sd (mm)", "pitch (mm)", "centre (mm)", "RMS (px)"])
-    text += (f"\ndisplay distance {m.distance_m:.4f} m +- {m.distance_sd_m * 1e3:.2f} mm (1 sd); screen centres "
-             f"{m.display.center_separation_m * 1e3:.2f} mm apart\nwrote {args.out}")
+    text += (f"\ndisplay distance {disp.distance_m:.4f} m +- {disp.distance_sd_m * 1e3:.2f} mm (1 sd); screen centres "
+             f"{disp.display.center_separation_m * 1e3:.2f} mm apart\nwrote {args.out}")
     return emit(out, args, text)
 
 
