@@ -49,6 +49,9 @@ from arcal.viewer import StereoViewer
 
 __all__ = [
     "EYE_POINT_POLICIES",
+    "TRACKED_POLICIES",
+    "DISPLAY_SOURCES",
+    "ADJUSTMENTS",
     "ModeSpec",
     "MODES",
     "MODE_NAMES",
@@ -65,53 +68,96 @@ __all__ = [
     "calibrated_viewer",
     "TUNING_NOISE_ARCMIN",
     "mode_spec",
+    "mode_label",
+    "mode_colour",
 ]
 
 EYE_POINT_POLICIES = ("rotation-center", "static", "gaze-contingent", "optical-axis")
+#: The eye-point policies that follow the eye tracker every frame (its noise and latency apply).
+TRACKED_POLICIES = ("gaze-contingent", "optical-axis")
+#: The displays a renderer may believe in: the headset's datasheet, or the station's measurement.
+DISPLAY_SOURCES = ("datasheet", "measured")
+#: The image adjustments (module docstring).
+ADJUSTMENTS = ("none", "image-separation", "ipd-refinement")
 #: The paper's fine-tuning distance (Sec. 6): 2 m.
 DEFAULT_CALIBRATION_DISTANCE_M = 2.0
 
 
 @dataclass(frozen=True)
 class ModeSpec:
+    """One rendering mode, the one place it is defined: its three choices (module docstring), which
+    say how :func:`render_config` and :func:`build_render_configs` build its renderer, and how the
+    report and the plots show it (``label``, ``colour``). A new mode is one entry of :data:`MODES`."""
+
     name: str
     eye_points: str  # one of EYE_POINT_POLICIES
-    display: str  # 'datasheet' or 'measured'
-    adjustment: str  # 'none', 'image-separation' or 'ipd-refinement'
+    display: str  # one of DISPLAY_SOURCES; 'measured': eyes and display from the calibration file
+    adjustment: str  # one of ADJUSTMENTS
+    label: str  # for legends and tables: the name, with the paper's abbreviation where it has one
+    colour: str  # matplotlib colour of its lines in the report's and the sweeps' plots
     summary: str
-    tracked: bool  # needs an eye tracker every frame
+
+    def __post_init__(self):
+        for value, allowed, what in ((self.eye_points, EYE_POINT_POLICIES, "eye-point policy"),
+                                     (self.display, DISPLAY_SOURCES, "display"),
+                                     (self.adjustment, ADJUSTMENTS, "image adjustment")):
+            if value not in allowed:
+                raise ArcalValueError(f"mode {self.name!r}: unknown {what} {value!r}; choose from {', '.join(allowed)}")
+
+    @property
+    def tracked(self) -> bool:
+        """Whether it needs an eye tracker every frame (its eye points follow the gaze)."""
+        return self.eye_points in TRACKED_POLICIES
+
+    @property
+    def from_calibration(self) -> bool:
+        """Whether its renderer assumes the calibration file's eyes and display (else the device's
+        IPD setting, the average eye and the datasheet display)."""
+        return self.display == "measured"
 
 
 MODES = {
     m.name: m
     for m in (
-        ModeSpec("conventional", "rotation-center", "datasheet", "none",
-                 "what an SDK does: centres of rotation at the device's IPD setting", False),
-        ModeSpec("static", "static", "datasheet", "none",
-                 "no-parallax points of straight-ahead gaze, no tuning", False),
-        ModeSpec("fine-tuned", "static", "datasheet", "image-separation",
-                 "static no-parallax points, image separation tuned by the user at 2 m (the paper's FT)", False),
-        ModeSpec("gaze-contingent", "gaze-contingent", "datasheet", "image-separation",
-                 "fine-tuned, with N(theta) of the tracked gaze every frame (the paper's GC)", True),
-        ModeSpec("optical-axis", "optical-axis", "datasheet", "none",
-                 "N on the line from C to the fixation (optical-axis eye, Konrad et al. 2020)", True),
-        ModeSpec("calibrated", "gaze-contingent", "measured", "ipd-refinement",
+        ModeSpec("conventional", "rotation-center", "datasheet", "none", "conventional", "tab:red",
+                 "what an SDK does: centres of rotation at the device's IPD setting"),
+        ModeSpec("static", "static", "datasheet", "none", "static", "tab:brown",
+                 "no-parallax points of straight-ahead gaze, no tuning"),
+        ModeSpec("fine-tuned", "static", "datasheet", "image-separation", "fine-tuned (FT)", "tab:orange",
+                 "static no-parallax points, image separation tuned by the user at 2 m (the paper's FT)"),
+        ModeSpec("gaze-contingent", "gaze-contingent", "datasheet", "image-separation", "gaze-contingent (GC)",
+                 "tab:green", "fine-tuned, with N(theta) of the tracked gaze every frame (the paper's GC)"),
+        ModeSpec("optical-axis", "optical-axis", "datasheet", "none", "optical-axis", "tab:purple",
+                 "N on the line from C to the fixation (optical-axis eye, Konrad et al. 2020)"),
+        ModeSpec("calibrated", "gaze-contingent", "measured", "ipd-refinement", "calibrated", "tab:blue",
                  "the station's measured display and SPAAM centres, N(theta) through the eye model; the IPD "
-                 "refined by the user's 2 m alignment where it carries information", True),
+                 "refined by the user's 2 m alignment where it carries information"),
     )
 }
 MODE_NAMES = tuple(MODES)
 #: Modes ``arcal predict`` can evaluate (``calibrated`` needs a calibration file: ``arcal score``).
-PREDICT_MODES = tuple(m for m in MODES if MODES[m].display == "datasheet")
+PREDICT_MODES = tuple(m for m in MODES if not MODES[m].from_calibration)
 #: The modes ``arcal score`` and ``arcal demo`` report by default.
 SCORE_MODES = ("conventional", "fine-tuned", "gaze-contingent", "calibrated")
 
 
 def mode_spec(name: str) -> ModeSpec:
+    """The :class:`ModeSpec` of a mode's name (:class:`~arcal.errors.ArcalValueError` naming the modes
+    for any other)."""
     try:
         return MODES[name]
     except KeyError:
         raise ArcalValueError(f"unknown rendering mode {name!r}; choose from {', '.join(MODE_NAMES)}") from None
+
+
+def mode_label(name: str) -> str:
+    """A mode's label for legends and tables; a name outside :data:`MODES` as it is."""
+    return MODES[name].label if name in MODES else name
+
+
+def mode_colour(name: str) -> str | None:
+    """A mode's plot colour; None (the plot's next colour) for a name outside :data:`MODES`."""
+    return MODES[name].colour if name in MODES else None
 
 
 @dataclass(frozen=True)
@@ -151,6 +197,12 @@ class RenderConfig:
     def __post_init__(self):
         if self.eye_points not in EYE_POINT_POLICIES:
             raise ArcalValueError(f"unknown eye-point policy {self.eye_points!r}; choose from {', '.join(EYE_POINT_POLICIES)}")
+
+    @property
+    def follows_tracker(self) -> bool:
+        """Whether its eye points follow the eye tracker (:data:`TRACKED_POLICIES`): only then do the
+        tracker's noise and latency change them."""
+        return self.eye_points in TRACKED_POLICIES
 
     def points_m(self, true_gaze_rad, fixation_m=None, rng=None) -> np.ndarray:
         """(..., 2, 3) eye points for the user's true gaze ``[[th, tv], [th, tv]]`` (radians) of a
@@ -385,7 +437,7 @@ def build_render_configs(modes, *, nominal: Display, true_viewer: StereoViewer, 
     out = {}
     for mode in modes:
         spec = mode_spec(mode)
-        if spec.display == "measured":
+        if spec.from_calibration:
             if calibration is None or calibration.get("display") is None:
                 continue
             notes = ("measured display", "SPAAM centres of rotation")

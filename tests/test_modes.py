@@ -156,3 +156,38 @@ def test_every_mode_has_a_report_colour():
     from arcal.report.plots import MODE_COLORS
 
     assert set(MODE_COLORS) == set(MODE_NAMES)
+    assert all(MODE_COLORS[m] == MODES[m].colour for m in MODE_NAMES)
+    assert len({m.colour for m in MODES.values()}) == len(MODES) and all(m.label for m in MODES.values())
+
+
+def test_the_registry_is_all_a_new_mode_needs(monkeypatch):
+    """One entry of arcal.modes.MODES: render_config builds it, the evaluation draws its tracker's
+    noise by its eye-point policy, and the plots colour and label it."""
+    from matplotlib.colors import is_color_like
+
+    from arcal.modes import ModeSpec, mode_colour, mode_label, render_config
+    from arcal.report.plots import results_png
+
+    for m in MODES.values():
+        assert is_color_like(m.colour), m.name
+        assert m.tracked == (m.eye_points in ("gaze-contingent", "optical-axis"))
+    with pytest.raises(ArcalValueError, match="unknown eye-point policy 'sideways'"):
+        ModeSpec("x", "sideways", "datasheet", "none", "x", "k", "")
+    with pytest.raises(ArcalValueError, match="unknown display 'guessed'"):
+        ModeSpec("x", "static", "guessed", "none", "x", "k", "")
+    new = ModeSpec("tracked-static", "gaze-contingent", "datasheet", "none", "tracked, untuned", "tab:olive",
+                   "N(theta) of the tracked gaze, no tuning")
+    monkeypatch.setitem(MODES, new.name, new)
+    disp = _displays(0.7)
+    v = StereoViewer.from_ipd(0.064)
+    cfg = render_config(new.name, viewer=v, display=disp, true_viewer=v, true_display=disp,
+                        tracker=TrackerSettings(math.radians(0.3), 0.0, 0.0))
+    assert cfg.eye_points == "gaze-contingent" and cfg.follows_tracker and cfg.tracker_noise_rad > 0
+    assert cfg.image_shift_m == 0.0
+    assert not build_render_configs(["static"], nominal=disp, true_viewer=v, true_display=disp,
+                                    ipd_setting_m=0.064)["static"].follows_tracker
+    assert (mode_colour(new.name), mode_label(new.name)) == ("tab:olive", "tracked, untuned")
+    assert (mode_colour("not-a-mode"), mode_label("not-a-mode")) == (None, "not-a-mode")
+    row = {"mode": new.name, "depth_m": 1.0, "disparity_error_arcmin": 1.0, "jnd": 5.0, "misalignment_left_arcmin": 1.0,
+           "misalignment_right_arcmin": 1.0, "depth_error_mm": 3.0}
+    assert results_png([row, {**row, "depth_m": 2.0}])[:4] == b"\x89PNG"

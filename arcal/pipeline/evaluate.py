@@ -183,7 +183,7 @@ def evaluate(configs: dict[str, RenderConfig], *, true_viewer: StereoViewer, tru
                 progress(f"scoring: {mode} at {depth:g} m ({k}/{n_steps})", quiet=quiet)
             t0 = time.perf_counter()
             rng = np.random.default_rng([int(seed), zlib.crc32(mode.encode()), int(round(float(depth) * 1e6))])
-            noisy = cfg.tracker_noise_rad > 0 and cfg.eye_points in ("gaze-contingent", "optical-axis")
+            noisy = cfg.tracker_noise_rad > 0 and cfg.follows_tracker
             rows = []
             for j in range(draws if noisy else 1):
                 Ej = cfg.points_m(gaze, P, rng)

@@ -11,12 +11,13 @@ import math
 
 import numpy as np
 
+from arcal.modes import MODES, mode_colour, mode_label
+
 __all__ = ["MODE_COLORS", "warm_up", "results_png", "camera_residuals_png", "camera_uncertainty_png", "display_fit_png",
            "spaam_residuals_png", "simulation_check_png"]
 
-MODE_COLORS = {"conventional": "tab:red", "static": "tab:brown", "fine-tuned": "tab:orange",
-               "gaze-contingent": "tab:green", "optical-axis": "tab:purple", "calibrated": "tab:blue"}
-# every mode of arcal.modes has a colour (tests/test_modes.py checks it)
+#: each mode's plot colour, from its definition (arcal.modes.MODES)
+MODE_COLORS = {name: spec.colour for name, spec in MODES.items()}
 EYE_STYLE = {"left": ("-", "o"), "right": ("--", "s")}
 
 
@@ -91,17 +92,17 @@ def results_png(records, *, jnd_level: float = 1.0, tolerance_arcmin: float | No
             if not rs:
                 continue
             d = [r["depth_m"] for r in rs]
-            c = MODE_COLORS.get(m)
+            c, label = mode_colour(m), mode_label(m)
             if isinstance(key, tuple):
                 for k, eye in zip(key, ("left", "right")):
                     ls, mk = EYE_STYLE[eye]
                     y = [max(r[k], 1e-4) for r in rs]
                     ys += y
-                    ax.plot(d, y, ls=ls, marker=mk, color=c, ms=5 if eye == "left" else 4, label=f"{m}, {eye} eye")
+                    ax.plot(d, y, ls=ls, marker=mk, color=c, ms=5 if eye == "left" else 4, label=f"{label}, {eye} eye")
             else:
                 y = [max(r[key], 1e-4) for r in rs]
                 ys += y
-                ax.plot(d, y, "-o", color=c, label=m)
+                ax.plot(d, y, "-o", color=c, label=label)
         if key == "jnd":
             ax.axhline(jnd_level, color="k", ls=":", lw=1.2, label=f"{jnd_level:g} JND (tolerance)")
         if isinstance(key, tuple) and tolerance_arcmin:
