@@ -126,8 +126,18 @@ def test_the_cli_and_the_demo_give_the_same_calibration(station_capture, station
     shutil.copytree(station_capture, cap_dir)
     out = tmp_path / "demo"
     out.mkdir()
-    run_station(load_capture(cap_dir), load_cameramodel(station_calibrated / "cam.cameramodel"), out,
-                camera_path=station_calibrated / "cam.cameramodel")
+    disp, eyes, _ = run_station(load_capture(cap_dir), load_cameramodel(station_calibrated / "cam.cameramodel"), out,
+                                camera_path=station_calibrated / "cam.cameramodel")
+    # the report's quality section takes the stage results as they are, or as the demo hands them on
+    from arcal.pipeline.demo import quality_known
+    from arcal.pipeline.report import calibration_quality
+
+    q_stages = calibration_quality(out, {}, (disp, eyes))
+    q_known = calibration_quality(out, {}, quality_known(disp.measurement, eyes.fits))
+    for e in ("left", "right"):
+        assert np.array_equal(q_stages["spaam"]["eyes"][e]["residuals_px"], q_known["spaam"]["eyes"][e]["residuals_px"])
+        assert q_stages["spaam"]["eyes"][e]["loo_rms_px"] == eyes.eyes[e].fit.loo_rms_px
+        assert q_stages["display"]["residuals"][e] == q_known["display"]["residuals"][e]
     assert main(["calibrate", "spaam", str(cap_dir), "--display", str(out / "display.json"),
                  "--out", str(tmp_path / "cli.json")]) == 0
     a, b = read_json(out / "calibration.json", kind="calibration"), read_json(tmp_path / "cli.json", kind="calibration")

@@ -220,16 +220,12 @@ def _calibrate_camera_here(cap, model_path: Path, quiet: bool) -> dict:
 
 
 def quality_known(display, eyes) -> dict:
-    """What the calibration computed that the report's quality section would compute again
-    (:func:`arcal.pipeline.report.calibration_quality`'s ``known``): the display views' detections
-    and the SPAAM fits' residuals and leave-one-out errors. ``display``: the display stage's result
-    (:class:`calibration.station.DisplayResult`) or its measurement
-    (:func:`calibration.display.measure_display`); ``eyes``: the eye stage's result
-    (:class:`calibration.station.EyeCalibration`) or its fits (eye -> SpaamFit)."""
-    fits = eyes.fits if hasattr(eyes, "fits") else eyes
-    return {"display_detections": display.detections,
-            "spaam_fits": {e: {"model": f.model, "residuals_px": f.residuals_px, "loo_px": f.loo_errors_px}
-                           for e, f in fits.items()}}
+    """What the report's calibration-quality section takes from the station's stage results
+    (:func:`arcal.pipeline.report.known_from_station`): the display stage's result or its
+    measurement, the eye stage's or its fits."""
+    from arcal.pipeline.report import known_from_station
+
+    return known_from_station(display, eyes)
 
 
 def calibrate_station_camera(cap, *, quiet: bool = False):

@@ -29,7 +29,8 @@ from arcal.report import plots as P
 from arcal.report.html import render_html
 from arcal.report.verdict import verdict
 
-__all__ = ["write_report_json", "write_report", "summary_sentence", "calibration_quality", "eye_point_sensitivity",
+__all__ = ["write_report_json", "write_report", "summary_sentence", "calibration_quality", "known_from_station",
+           "eye_point_sensitivity",
            "camera_quality", "DEFAULT_TOLERANCE_ARCMIN", "DEFAULT_TOLERANCE_JND"]
 
 #: Sign-off tolerances: each eye's misalignment (arcmin) and the disparity error (JND).
@@ -389,13 +390,28 @@ def _calibration_uncertainty(cal: dict | None, depths) -> dict:
     return out
 
 
-def calibration_quality(folder: Path, extra: dict, known: dict | None = None) -> dict:
+def known_from_station(display, eyes) -> dict:
+    """What :func:`calibration_quality` takes from the station's stage results instead of computing
+    it again: ``display_detections`` of the display stage's result
+    (:class:`calibration.station.DisplayResult`, or its measurement) and ``spaam_fits`` (eye ->
+    model, residuals, leave-one-out errors) of the eye stage's (:class:`calibration.station.EyeCalibration`,
+    or its fits: eye -> SpaamFit). A small dict of arrays: what ``arcal demo`` hands its helper."""
+    fits = eyes.fits if hasattr(eyes, "fits") else eyes
+    return {"display_detections": display.detections,
+            "spaam_fits": {e: {"model": f.model, "residuals_px": f.residuals_px, "loo_px": f.loo_errors_px}
+                           for e, f in fits.items()}}
+
+
+def calibration_quality(folder: Path, extra: dict, known=None) -> dict:
     """Everything the calibration-quality section shows, read from the calibration outputs.
-    ``known``: what the calibration computed already, not computed again: ``display_detections``
-    (one per display view: the same corners) and ``spaam_fits`` (:func:`_spaam_quality`: the fits'
-    residuals, the same to 1e-7 px, and their leave-one-out errors, calibration.json's own: in closed
-    form from 10 alignments per parameter, where the section alone refits; in the demo the two RMS
-    differ by 4e-4 of 3.6 px)."""
+    ``known``: what the calibration computed already, not computed again: the station's stage
+    results ``(DisplayResult, EyeCalibration)`` or :func:`known_from_station` of them:
+    ``display_detections`` (one per display view: the same corners) and ``spaam_fits``
+    (:func:`_spaam_quality`: the fits' residuals, the same to 1e-7 px, and their leave-one-out
+    errors, calibration.json's own: in closed form from 10 alignments per parameter, where the
+    section alone refits; in the demo the two RMS differ by 4e-4 of 3.6 px)."""
+    if isinstance(known, tuple):
+        known = known_from_station(*known)
     known = known or {}
     notes = []
     loc = _locate(Path(folder), extra or {}, notes)
