@@ -31,7 +31,8 @@ from arcal.display import Display, VirtualScreen
 from arcal.errors import ArcalValueError, ArcalWarning, InputError
 from arcal.io import atomic_write_json, current_path, final_path, read_input_text, require_input_file
 
-__all__ = ["sha256_file", "tool_version", "provenance", "load_display", "display_to_dict", "load_calibration", "read_json",
+__all__ = ["sha256_file", "tool_version", "provenance", "load_display", "display_to_dict", "load_calibration",
+           "read_calibration_result", "read_json",
            "calibration_record", "write_calibration", "display_record", "write_display", "check_provenance",
            "CALIBRATION_VERSION", "DISPLAY_VERSION"]
 
@@ -344,6 +345,14 @@ def load_calibration(path, *, given: dict | None = None) -> dict:
     notes = check_provenance(d, source=src, given=given)
     return {"display": display, "centers_m": centers, "nc_m": nc, "alpha_rad": (a_rad[0], a_rad[1]),
             "models": models, "warnings": notes, "raw": d}
+
+
+def read_calibration_result(path, result_type, *, given: dict | None = None):
+    """A calibration file read back as the result type that was written (:func:`calibration_record`
+    takes it): ``result_type.from_dict`` of the content, after :func:`load_calibration`'s checks.
+    ``result_type``: the station's ``calibration.station.EyeCalibration`` (named by the caller: this
+    module imports no estimation code)."""
+    return result_type.from_dict(load_calibration(path, given=given)["raw"])
 
 
 # -- writing ------------------------------------------------------------------------------------------

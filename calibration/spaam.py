@@ -93,30 +93,20 @@ class SpaamModel:
     fits_nc: bool = False
 
 
-def _registered_fit(name):
-    """The registry's fit of ``name``, looked up when called (the fits are defined below)."""
-    def fit(al, screen, eye, eye_model, loo):
-        if name == "full":
-            return fit_full(al, loo=loo)
-        if name == "eye":
-            return fit_eye(al, screen, loo=loo)
-        if name == "gc-eye":
-            return fit_gc_eye(al, screen, eye, eye_model, loo=loo)
-        return fit_gc_eye_nc(al, screen, eye, eye_model, loo=loo)
-    return fit
-
-
 #: Every SPAAM model, from the one that needs least (no display) to the most parameters given the
 #: display; ``fit_auto``, the CLI's ``--model`` and :mod:`calibration.evaluate` read this. The full
 #: model's 7 alignments: 6 would leave its 11 parameters 1 degree of freedom, residuals near zero and
 #: an sd from one number (Itoh session 1's first 6: the eye 35 cm from the 20-alignment fit, 14 of its
 #: sd).
-SPAAM_MODELS = (
-    SpaamModel("full", 11, 7, needs_display=False, gaze_contingent=False, fit=_registered_fit("full")),
-    SpaamModel("eye", 3, 3, needs_display=True, gaze_contingent=False, fit=_registered_fit("eye")),
-    SpaamModel("gc-eye", 3, 3, needs_display=True, gaze_contingent=True, fit=_registered_fit("gc-eye")),
-    SpaamModel("gc-eye-nc", 4, 4, needs_display=True, gaze_contingent=True, fit=_registered_fit("gc-eye-nc"),
-               fits_nc=True),
+SPAAM_MODELS = (  # the fits are defined below: each lambda finds its function when called
+    SpaamModel("full", 11, 7, needs_display=False, gaze_contingent=False,
+               fit=lambda al, screen, eye, eye_model, loo: fit_full(al, loo=loo)),
+    SpaamModel("eye", 3, 3, needs_display=True, gaze_contingent=False,
+               fit=lambda al, screen, eye, eye_model, loo: fit_eye(al, screen, loo=loo)),
+    SpaamModel("gc-eye", 3, 3, needs_display=True, gaze_contingent=True,
+               fit=lambda al, screen, eye, eye_model, loo: fit_gc_eye(al, screen, eye, eye_model, loo=loo)),
+    SpaamModel("gc-eye-nc", 4, 4, needs_display=True, gaze_contingent=True, fits_nc=True,
+               fit=lambda al, screen, eye, eye_model, loo: fit_gc_eye_nc(al, screen, eye, eye_model, loo=loo)),
 )
 MODELS = tuple(m.name for m in SPAAM_MODELS)
 MIN_ALIGNMENTS = {m.name: m.min_alignments for m in SPAAM_MODELS}

@@ -482,11 +482,11 @@ _CALFILE_KEYS = ("arcal", "version", "created", "display", "eye_model", "arcal_v
 
 
 def read_eye_calibration(path) -> EyeCalibration:
-    """The eye stage's result of a ``calibration.json`` (:func:`arcal.calfile.load_calibration`'s
-    checks first)."""
-    from arcal.calfile import load_calibration
+    """The eye stage's result of a ``calibration.json`` (:func:`arcal.calfile.read_calibration_result`:
+    the reader's checks first)."""
+    from arcal.calfile import read_calibration_result
 
-    return EyeCalibration.from_dict(load_calibration(path)["raw"])
+    return read_calibration_result(path, EyeCalibration)
 
 
 def _screen_dict(s) -> dict:
