@@ -70,30 +70,32 @@ class Interrupted(KeyboardInterrupt):
         self.signum = signum
 
 
-_SIGNALLED: list[int] = []  # the signals the command line's handler received, in order
+_signalled: int | None = None  # the first signal the command line's handler received
 
 
 def note_signal(signum: int) -> None:
     """Record a received signal (the command line's handler, before it raises :class:`Interrupted`)."""
-    _SIGNALLED.append(int(signum))
+    global _signalled
+    if _signalled is None:
+        _signalled = int(signum)
 
 
 def forget_signals() -> None:
     """A new command starts: no signal received yet."""
-    _SIGNALLED.clear()
+    global _signalled
+    _signalled = None
 
 
 def received_signal() -> int | None:
     """The first signal received since the command started, or None."""
-    return _SIGNALLED[0] if _SIGNALLED else None
+    return _signalled
 
 
 def raise_if_signalled() -> None:
     """Raise :class:`Interrupted` if a signal was received since the command started. The handler
-    raises at once, but where it runs inside a library call that catches every error, the raise is
-    lost (seen: PyOpenGL's argument converters, run by ctypes, whose error a catch-all handler in
-    pyrender's shader code drops; the command then ran to its end, exit 0). So each output's
-    last step, its rename into place, and the progress lines ask here: an interrupted command
+    raises at once, but a library call that catches every error can lose the raise (PyOpenGL's
+    argument converters, run by ctypes, inside pyrender's catch-all handler); so each output's
+    rename into place, the progress lines and the end of a command ask here: an interrupted command
     never publishes its output nor reports success."""
-    if (signum := received_signal()) is not None:
-        raise Interrupted(signum)
+    if _signalled is not None:
+        raise Interrupted(_signalled)

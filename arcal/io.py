@@ -1,71 +1,58 @@
 """Safe file input and output.
 
-Input: only regular files are read (a device, a FIFO or a socket is refused at once, without opening
-it for long: FIFOs are opened non-blocking), and the size is bounded while reading, never trusted
-from ``st_size`` (``/dev/zero`` and ``/proc`` files report 0). CSV fields and rows are bounded.
+Input: :func:`read_input_bytes` (and :func:`read_input_text` on it) is the one reader of every text,
+JSON and CSV file: only a regular file is read (a device, a FIFO or a socket is refused, and the
+file is opened non-blocking, so a FIFO swapped in cannot hang it), and its size is bounded while it
+is read, never trusted from ``st_size`` (``/proc`` files report 0). CSV lines, fields and rows are
+bounded (:func:`csv_lines`, :func:`csv_rows`).
 
-Output: atomic writes. A file is written under a hidden temporary name in the target's folder, then
-renamed into place; a folder is built under a hidden temporary name beside the target and swapped in
-with one atomic exchange (``renameat2(RENAME_EXCHANGE)``), so the old output survives any kill.
-Only a regular file, or a folder arcal wrote (it holds :data:`OUTPUT_MARKER`), may be replaced, and
-only with ``force``; a device, a symlink, ``.``, ``..`` and the empty path are refused. Every writer
-holds an exclusive lock on its target (``flock`` on a lock file in a private runtime folder, released
-by the kernel when the process dies), so a concurrent writer is refused; under that lock, temporary
-names left by a killed run in the same folder are removed (or an old output restored) first.
+Output: atomic writes. A file is written as ``.NAME.partial-PID`` beside the target, fsynced and
+renamed into place (``os.replace``); a folder is built as ``.NAME.partial-PID`` beside the target
+and renamed into place (an existing one is first renamed aside to ``.NAME.old-PID`` and removed
+after), so a killed or interrupted command leaves the old output as it was. Only a regular file, or
+a folder arcal wrote (it holds :data:`OUTPUT_MARKER`), may be replaced, and only with ``force``; a
+device, a symlink, ``.``, ``..`` and the empty path are refused. Every writer holds an exclusive
+lock (:mod:`filelock`, ``.NAME.lock`` beside the target, removed when the write is done), so a
+concurrent writer is refused; under it, what killed runs left in that folder is removed first (an
+old output a kill left set aside, with no output in its place, is put back).
 """
 
 from __future__ import annotations
 
 import contextlib
-import errno
 import json
 import os
+import re
 import stat
-import tempfile
 from pathlib import Path
 
 from arcal.errors import InputError, raise_if_signalled
 from arcal.limits import MAX_CSV_FIELD_BYTES, MAX_CSV_ROWS, MAX_INPUT_BYTES
 
-__all__ = [
-    "require_input_file",
-    "read_input_bytes",
-    "read_input_text",
-    "csv_lines",
-    "csv_rows",
-    "atomic_write_bytes",
-    "atomic_write_text",
-    "atomic_write_json",
-    "atomic_output_dir",
-    "check_can_write",
-    "final_path",
-    "current_path",
-    "to_jsonable",
-    "OUTPUT_MARKER",
-]
+__all__ = ["require_input_file", "read_input_bytes", "read_input_text", "csv_lines", "csv_rows",
+           "atomic_write_bytes", "atomic_write_text", "atomic_write_json", "atomic_output_dir", "check_can_write",
+           "final_path", "current_path", "to_jsonable", "OUTPUT_MARKER"]
 
 #: A file inside every folder arcal writes; only such a folder is replaced with ``--force``.
 OUTPUT_MARKER = ".arcal-output"
-_TMP = ".arcal-tmp-"
-_OLD = ".arcal-old-"
+#: what a write leaves beside its target while it runs: ``.NAME.partial-PID`` (the new output) and
+#: ``.NAME.old-PID`` (an old folder set aside for a moment)
+_LEFTOVER = re.compile(r"\.(.+)\.(partial|old)-(\d+)")
 
 # -- input ------------------------------------------------------------------------------------------
 
 
 def _kind(mode: int) -> str:
-    if stat.S_ISDIR(mode):
-        return "a folder"
-    if stat.S_ISCHR(mode):
-        return "a character device"
-    if stat.S_ISBLK(mode):
-        return "a block device"
-    if stat.S_ISFIFO(mode):
-        return "a FIFO (named pipe)"
-    if stat.S_ISSOCK(mode):
-        return "a socket"
-    if stat.S_ISLNK(mode):
-        return "a symbolic link"
+    for test, what in ((stat.S_ISDIR, "a folder"), (stat.S_ISCHR, "a character device"),
+                       (stat.S_ISBLK, "a block device"), (stat.S_ISFIFO, "a FIFO (named pipe)"),
+                       (stat.S_ISSOCK, "a socket"), (stat.S_ISLNK, "a symbolic link")):
+        if test(mode):
+            return what
     return "not a regular file"
+
+
+def _mib(n: int) -> str:
+    return f"{n // (1024 * 1024)} MiB" if n >= 1024 * 1024 else f"{n} bytes"
 
 
 def require_input_file(path, *, field: str | None = None, max_bytes: int = MAX_INPUT_BYTES) -> Path:
@@ -92,39 +79,22 @@ def require_input_file(path, *, field: str | None = None, max_bytes: int = MAX_I
     return p
 
 
-def _mib(n: int) -> str:
-    return f"{n // (1024 * 1024)} MiB" if n >= 1024 * 1024 else f"{n} bytes"
-
-
 def read_input_bytes(path, *, field: str | None = None, max_bytes: int = MAX_INPUT_BYTES) -> bytes:
-    """The bytes of a regular file, reading at most ``max_bytes`` (a longer file is refused while it
-    is read, whatever its ``st_size``). The file is opened non-blocking, so a FIFO swapped in after
-    the check cannot hang the read, and checked again on the open descriptor."""
+    """The bytes of a regular file, reading at most ``max_bytes`` + 1 (a longer file is refused,
+    whatever its ``st_size``). Opened non-blocking and checked again on the open descriptor."""
     p = require_input_file(path, field=field, max_bytes=max_bytes)
     try:
-        fd = os.open(p, os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_CLOEXEC", 0))
+        with open(os.open(p, os.O_RDONLY | os.O_NONBLOCK | os.O_CLOEXEC), "rb") as f:
+            if not stat.S_ISREG(mode := os.fstat(f.fileno()).st_mode):
+                raise InputError(f"is {_kind(mode)}, not a regular file", source=str(p), field=field)
+            data = f.read(max_bytes + 1)
     except PermissionError:
         raise InputError("permission denied", source=str(p), field=field) from None
     except OSError as exc:
         raise InputError(f"cannot read: {exc.strerror}", source=str(p), field=field) from None
-    try:
-        st = os.fstat(fd)
-        if not stat.S_ISREG(st.st_mode):
-            raise InputError(f"is {_kind(st.st_mode)}, not a regular file", source=str(p), field=field)
-        chunks, n = [], 0
-        while True:
-            b = os.read(fd, min(1 << 20, max_bytes + 1 - n))
-            if not b:
-                break
-            chunks.append(b)
-            n += len(b)
-            if n > max_bytes:
-                raise InputError(f"file larger than {_mib(max_bytes)}", source=str(p), field=field)
-    except OSError as exc:
-        raise InputError(f"cannot read: {exc.strerror}", source=str(p), field=field) from None
-    finally:
-        os.close(fd)
-    return b"".join(chunks)
+    if len(data) > max_bytes:
+        raise InputError(f"file larger than {_mib(max_bytes)}", source=str(p), field=field)
+    return data
 
 
 def read_input_text(path, *, field: str | None = None, max_bytes: int = MAX_INPUT_BYTES) -> str:
@@ -167,10 +137,8 @@ def csv_rows(reader, source, *, max_rows: int = MAX_CSV_ROWS, max_field: int = M
         n += 1
         if n > max_rows:
             raise InputError(f"more than {max_rows} rows", source=str(source))
-        values = row.values() if isinstance(row, dict) else row
-        for v in values:
-            vals = v if isinstance(v, list) else [v]
-            for x in vals:
+        for v in row.values() if isinstance(row, dict) else row:
+            for x in v if isinstance(v, list) else [v]:
                 if x is not None and len(x) > max_field:
                     raise InputError(f"a field of {len(x)} characters (at most {max_field})", source=str(source),
                                      field=f"line {getattr(reader, 'line_num', '?')}")
@@ -209,11 +177,9 @@ def _lstat(p: Path):
         raise InputError(f"cannot check: {exc.strerror}", source=str(p), field=None) from None
 
 
-def _parent_dir(p: Path, flag: str) -> Path:
-    parent = p.parent if str(p.parent) else Path(".")
-    if not parent.is_dir():
-        raise InputError("folder does not exist", source=str(parent), field=flag)
-    return parent
+def _parent_dir(p: Path, flag: str) -> None:
+    if not p.parent.is_dir():
+        raise InputError("folder does not exist", source=str(p.parent), field=flag)
 
 
 def _check_file_target(p: Path, force: bool, flag: str) -> None:
@@ -279,229 +245,112 @@ def _check_dir_target(p: Path, force: bool, flag: str) -> None:
                          "arcal's own outputs: remove it yourself or choose another --out", source=str(p), field=flag)
 
 
-# -- output: locks, stale temporaries, renames ---------------------------------------------------------
+# -- output: the lock, what killed runs left, the renames -------------------------------------------------
 
 
-def _lock_dir() -> Path:
-    base = os.environ.get("XDG_RUNTIME_DIR")
-    if not base or not os.path.isdir(base):
-        base = tempfile.gettempdir()
-    d = Path(base) / f"arcal-locks-{os.getuid()}"
+def _lock(p: Path, flag: str | None):
+    """The exclusive lock of output ``p`` (``.NAME.lock`` beside it), taken without waiting."""
+    from filelock import FileLock, Timeout
+
+    lock = FileLock(p.with_name(f".{p.name}.lock"), timeout=0)
     try:
-        d.mkdir(mode=0o700, exist_ok=True)
-        st = os.lstat(d)
-        if stat.S_ISDIR(st.st_mode) and st.st_uid == os.getuid():
-            return d
-    except OSError:
-        pass
-    return Path(tempfile.mkdtemp(prefix="arcal-locks-"))  # someone else's folder: a private one
+        lock.acquire()
+    except Timeout:
+        raise InputError("another arcal process is writing it now; wait for it to finish or choose another output",
+                         source=str(p), field=flag) from None
+    except OSError as exc:
+        raise InputError(f"cannot write: {exc.strerror}", source=str(p), field=flag) from None
+    return lock
 
 
-class _TargetLock:
-    """An exclusive, non-blocking ``flock`` on a lock file named after the target's real path."""
-
-    def __init__(self, target: Path, flag: str | None, *, wait: bool = False):
-        import fcntl
-        import hashlib
-
-        real = os.path.join(os.path.realpath(target.parent if str(target.parent) else "."), target.name)
-        key = hashlib.sha256(real.encode("utf-8", "surrogateescape")).hexdigest()[:32]
-        self.fd = os.open(_lock_dir() / f"{key}.lock", os.O_RDWR | os.O_CREAT | getattr(os, "O_CLOEXEC", 0), 0o600)
-        try:
-            fcntl.flock(self.fd, fcntl.LOCK_EX | (0 if wait else fcntl.LOCK_NB))
-        except BlockingIOError:
-            os.close(self.fd)
-            self.fd = None
-            raise InputError("another arcal process is writing it now; wait for it to finish or choose another "
-                             "output", source=str(target), field=flag) from None
-
-    def release(self):
-        if self.fd is not None:
-            os.close(self.fd)  # closing drops the flock
-            self.fd = None
-
-    def __del__(self):
-        self.release()
+def _unlock(lock) -> None:
+    """Remove the lock file while it is held, then release it: a writer that opened the file before it
+    went finds its lock on a removed file (filelock checks the link count) and is refused."""
+    with contextlib.suppress(OSError):
+        os.unlink(lock.lock_file)
+    lock.release()
 
 
-def _remove(p: Path):
+def _remove(p: Path) -> None:
     import shutil
 
-    try:
-        if p.is_dir() and not p.is_symlink():
-            shutil.rmtree(p, ignore_errors=True)
-        else:
+    if p.is_dir() and not p.is_symlink():
+        shutil.rmtree(p, ignore_errors=True)
+    else:
+        with contextlib.suppress(OSError):
             p.unlink()
-    except OSError:
-        pass
 
 
-def _clean_stale_for(target: Path):
-    """With the target's lock held: remove temporaries a killed run left for ``target``; if the
-    target is missing and a killed swap left the old output under its old-name, restore it."""
-    parent = target.parent if str(target.parent) else Path(".")
-    name = target.name
-    tmps, olds = [], []
+def _clean_leftovers(target: Path) -> None:
+    """Remove what killed runs left beside ``target`` (its lock held by the caller), and beside every
+    other output in that folder whose lock is free; an old output set aside by a kill, with nothing in
+    its place, is put back first."""
+    found: dict[str, list] = {}
     try:
-        with os.scandir(parent) as it:
+        with os.scandir(target.parent) as it:
             for e in it:
-                if e.name.startswith(f".{name}{_TMP}"):
-                    tmps.append(parent / e.name)
-                elif e.name.startswith(f".{name}{_OLD}"):
-                    olds.append(parent / e.name)
+                if m := _LEFTOVER.fullmatch(e.name):
+                    found.setdefault(m[1], []).append((m[2], target.parent / e.name))
     except OSError:
         return
-    if olds and _lstat(target) is None:
-        keep = max(olds, key=lambda q: q.stat().st_mtime)
+    for name, left in sorted(found.items()):
+        out, lock = target.parent / name, None
+        if name != target.name:
+            try:
+                lock = _lock(out, None)
+            except (InputError, OSError):
+                continue  # a live writer's: left alone
         try:
-            os.rename(keep, target)
-            olds.remove(keep)
-        except OSError:
-            pass
-    for q in tmps + olds:
-        _remove(q)
-
-
-def _clean_stale(target: Path):
-    """Remove what killed runs left in ``target``'s folder: for ``target`` (its lock held by the
-    caller) and for every other target there whose lock is free (no live writer)."""
-    _clean_stale_for(target)
-    parent = target.parent if str(target.parent) else Path(".")
-    others = set()
-    try:
-        with os.scandir(parent) as it:
-            for e in it:
-                for mark in (_TMP, _OLD):
-                    if e.name.startswith(".") and mark in e.name:
-                        others.add(e.name[1:].rpartition(mark)[0])
-    except OSError:
-        return
-    for other in sorted(others - {target.name}):
-        if not other:
-            continue
-        try:
-            lock = _TargetLock(parent / other, None)
-        except (InputError, OSError):
-            continue  # a live writer: leave its temporaries alone
-        try:
-            _clean_stale_for(parent / other)
+            olds = sorted((q for kind, q in left if kind == "old"), key=lambda q: q.lstat().st_mtime)
+            if olds and _lstat(out) is None:
+                with contextlib.suppress(OSError):
+                    os.rename(olds[-1], out)
+            for _, q in left:
+                _remove(q)
         finally:
-            lock.release()
+            if lock is not None:
+                _unlock(lock)
 
 
-_RENAME_NOREPLACE, _RENAME_EXCHANGE = 1, 2
-
-
-def _renameat2(src: Path, dst: Path, flags: int) -> bool:
-    """Linux ``renameat2``; False where the kernel, libc or filesystem lacks it."""
-    import ctypes
-
-    try:
-        libc = ctypes.CDLL(None, use_errno=True)
-        fn = libc.renameat2
-    except (OSError, AttributeError):
-        return False
-    at_fdcwd = -100
-    r = fn(ctypes.c_int(at_fdcwd), os.fsencode(str(src)), ctypes.c_int(at_fdcwd), os.fsencode(str(dst)),
-           ctypes.c_uint(flags))
-    if r == 0:
-        return True
-    e = ctypes.get_errno()
-    if e in (errno.ENOSYS, errno.EINVAL, errno.ENOTSUP):
-        return False
-    raise OSError(e, os.strerror(e), str(dst))
-
-
-def _rename_noreplace(src: Path, dst: Path, flag: str | None):
-    try:
-        if _renameat2(src, dst, _RENAME_NOREPLACE):
-            return
-        if _lstat(dst) is not None:
-            raise FileExistsError(errno.EEXIST, "exists", str(dst))
-        os.rename(src, dst)  # the target's lock keeps other arcal writers out
-    except FileExistsError:
-        raise InputError("exists already (written by another process meanwhile); pass --force to overwrite it",
-                         source=str(dst), field=flag) from None
-
-
-@contextlib.contextmanager
-def _signals_blocked():
-    import signal
-
-    sigs = {signal.SIGINT, signal.SIGTERM, signal.SIGHUP}
-    try:
-        old = signal.pthread_sigmask(signal.SIG_BLOCK, sigs)
-    except (AttributeError, ValueError, OSError):
-        old = None
-    try:
-        yield
-    finally:
-        if old is not None:
-            signal.pthread_sigmask(signal.SIG_SETMASK, old)
-
-
-def _fsync_dir(d: Path):
-    try:
+def _fsync_dir(d: Path) -> None:
+    with contextlib.suppress(OSError):
         fd = os.open(d, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
 
 
-def _umask() -> int:
-    """The process's umask, read from ``/proc/self/status`` (Linux 4.7+). Elsewhere it is set and set
-    back, the only portable way: a file another thread creates at that instant gets mode 0666."""
-    try:
-        with open("/proc/self/status", "rb") as f:
-            for line in f:
-                if line.startswith(b"Umask:"):
-                    return int(line.split()[1], 8)
-    except (OSError, ValueError, IndexError):
-        pass
-    u = os.umask(0)
-    os.umask(u)
-    return u
+def _partial(p: Path) -> Path:
+    return p.with_name(f".{p.name}.partial-{os.getpid()}")
 
 
 # -- output: writers ----------------------------------------------------------------------------------
 
 
 def atomic_write_bytes(path, data: bytes, *, force: bool = False, flag: str = "--out") -> Path:
-    """Write ``data`` to ``path`` atomically: a hidden temporary in the same folder, fsync, rename.
+    """Write ``data`` to ``path`` atomically: a hidden temporary beside it, fsync, ``os.replace``.
     An existing regular file is replaced only with ``force``; a concurrent writer is refused."""
     p = check_can_write(path, force=force, flag=flag)
-    parent = _parent_dir(p, flag)
-    lock = _TargetLock(p, flag)
-    tmp = None
+    lock = _lock(p, flag)
+    tmp = _partial(p)
     try:
-        _clean_stale(p)
+        _clean_leftovers(p)
         _check_file_target(p, force, flag)  # again, under the lock
-        fd, tmp = tempfile.mkstemp(prefix=f".{p.name}{_TMP}", dir=parent)
-        with os.fdopen(fd, "wb") as f:
+        # created as open() would (mode 0666 less the umask), not tempfile's private 0600
+        with open(os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_CLOEXEC, 0o666), "wb") as f:
             f.write(data)
             f.flush()
             os.fsync(f.fileno())
-        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes it private; the result is an ordinary file
         raise_if_signalled()  # an interrupted command publishes nothing (its temporary is removed)
-        if _lstat(p) is not None:
-            _check_file_target(p, True, flag)
-            os.replace(tmp, p)
-        else:
-            _rename_noreplace(Path(tmp), p, flag)
-        tmp = None
-        _fsync_dir(parent)
+        os.replace(tmp, p)
+        _fsync_dir(p.parent)
     except OSError as exc:
         raise InputError(f"cannot write: {exc.strerror}", source=str(p), field=flag) from None
     finally:
-        if tmp is not None:
-            with contextlib.suppress(OSError):
-                os.unlink(tmp)
-        lock.release()
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)  # (gone once replaced)
+        _unlock(lock)
     return p
 
 
@@ -509,8 +358,80 @@ def atomic_write_text(path, text: str, **kw) -> Path:
     return atomic_write_bytes(path, text.encode("utf-8"), **kw)
 
 
+def atomic_write_json(path, obj, **kw) -> Path:
+    return atomic_write_text(path, json.dumps(to_jsonable(obj), indent=2, allow_nan=False) + "\n", **kw)
+
+
+@contextlib.contextmanager
+def atomic_output_dir(path, *, force: bool = False, flag: str = "--out"):
+    """Build a folder as ``.NAME.partial-PID`` beside ``path`` (yielded); rename it into place when the
+    block ends without an error or a signal. Otherwise it is removed and ``path`` is untouched; a kill
+    leaves the old output in place and a temporary that the next write into that folder removes. An
+    existing non-empty ``path`` is replaced only with ``force`` and only if arcal wrote it; a second
+    writer of the same ``path`` is refused while the first runs."""
+    p = _out_path(path, flag)
+    _check_dir_target(p, force, flag)
+    _parent_dir(p, flag)
+    lock = _lock(p, flag)
+    tmp = _partial(p)
+    try:
+        try:
+            _clean_leftovers(p)
+            _check_dir_target(p, force, flag)  # again, under the lock
+            os.mkdir(tmp, 0o777)  # the umask applies, as to any new folder
+            (tmp / OUTPUT_MARKER).write_text('{"arcal": "output"}\n')
+        except OSError as exc:
+            raise InputError(f"cannot write: {exc.strerror}", source=str(p), field=flag) from None
+        yield tmp
+        raise_if_signalled()  # an interrupted command publishes nothing (the temporary is removed)
+        try:
+            _check_dir_target(p, force, flag)
+            if _lstat(p) is None:
+                os.rename(tmp, p)
+            else:
+                old = p.with_name(f".{p.name}.old-{os.getpid()}")
+                os.rename(p, old)
+                try:
+                    os.rename(tmp, p)
+                except BaseException:  # (a signal, or an error, between the two renames)
+                    if os.path.lexists(tmp):
+                        os.rename(old, p)  # the old output back in its place
+                    raise
+                _remove(old)
+            _fsync_dir(p.parent)
+        except OSError as exc:
+            raise InputError(f"cannot write: {exc.strerror}", source=str(p), field=flag) from None
+    finally:
+        _remove(tmp)  # (gone once renamed into place)
+        _unlock(lock)
+
+
+# -- recorded paths ---------------------------------------------------------------------------------
+
+
+def final_path(path) -> Path:
+    """The path ``path`` will have once the folders being built on its way (``.NAME.partial-PID``)
+    are renamed into place: paths recorded inside outputs name the final location, never a temporary
+    one. ``path`` itself where none is on its way."""
+    parts = Path(os.path.abspath(path)).parts
+    final = [m[1] if (m := _LEFTOVER.fullmatch(c)) and m[2] == "partial" else c for c in parts]
+    return Path(*final) if final != list(parts) else Path(path)
+
+
+def current_path(path) -> Path:
+    """The inverse of :func:`final_path`: where a recorded final path lies now, while this process
+    builds a folder on its way (``path`` itself otherwise)."""
+    parts = Path(os.path.abspath(path)).parts
+    cur, moved = Path(parts[0]), False
+    for c in parts[1:]:
+        building = cur / f".{c}.partial-{os.getpid()}"
+        cur, moved = (building, True) if building.is_dir() else (cur / c, moved)
+    return cur if moved else Path(path)
+
+
 def to_jsonable(obj):
-    """numpy arrays and scalars -> lists and floats; non-finite floats -> None (strict JSON)."""
+    """numpy arrays and scalars -> lists and floats; non-finite floats -> None (strict JSON); paths ->
+    their :func:`final_path`."""
     import math
 
     import numpy as np
@@ -531,116 +452,3 @@ def to_jsonable(obj):
     if isinstance(obj, Path):
         return str(final_path(obj))
     return obj
-
-
-def atomic_write_json(path, obj, **kw) -> Path:
-    return atomic_write_text(path, json.dumps(to_jsonable(obj), indent=2, allow_nan=False) + "\n", **kw)
-
-
-#: temporary build folder -> the final path it becomes (for paths recorded inside outputs)
-_BUILDING: dict[str, str] = {}
-
-
-def final_path(path) -> Path:
-    """The path ``path`` will have once the atomic folder writes under way have been renamed into
-    place: recorded paths name the final location, never a temporary build folder."""
-    s = os.path.abspath(os.fspath(path))
-    moved = False
-    for _ in range(len(_BUILDING) + 1):
-        for tmp, final in sorted(_BUILDING.items(), key=lambda kv: -len(kv[0])):  # innermost first
-            if s == tmp or s.startswith(tmp + os.sep):
-                s, moved = final + s[len(tmp):], True
-                break
-        else:
-            break
-    return Path(s) if moved else Path(path)
-
-
-def current_path(path) -> Path:
-    """The inverse of :func:`final_path`: where a recorded final path lies now, while the folder that
-    will hold it is still being built under its temporary name (the path itself otherwise)."""
-    s = os.path.abspath(os.fspath(path))
-    moved = False
-    for _ in range(len(_BUILDING) + 1):
-        for tmp, final in sorted(_BUILDING.items(), key=lambda kv: len(kv[1])):  # outermost first
-            if s == final or s.startswith(final + os.sep):
-                s, moved = tmp + s[len(final):], True
-                break
-        else:
-            break
-    return Path(s) if moved else Path(path)
-
-
-class atomic_output_dir:
-    """Build a folder under a hidden temporary name beside ``path``; swap it into place on success.
-
-    On any error (or signal) the temporary folder is removed and ``path`` is untouched; a kill leaves
-    the old output in place and a temporary that the next write into that folder removes. An existing
-    non-empty ``path`` is replaced only with ``force`` and only if arcal wrote it. A second writer of
-    the same ``path`` is refused while the first runs.
-    """
-
-    def __init__(self, path, *, force: bool = False, flag: str = "--out"):
-        self.path = _out_path(path, flag)
-        self.force = force
-        self.flag = flag
-        _check_dir_target(self.path, force, flag)
-        self.parent = _parent_dir(self.path, flag)
-        self.tmp = None
-        self.lock = _TargetLock(self.path, flag)
-
-    def __enter__(self) -> Path:
-        try:
-            _clean_stale(self.path)
-            _check_dir_target(self.path, self.force, self.flag)  # again, under the lock
-            self.tmp = Path(tempfile.mkdtemp(prefix=f".{self.path.name}{_TMP}", dir=self.parent))
-            os.chmod(self.tmp, 0o777 & ~_umask())  # mkdtemp makes it private; the result is an ordinary folder
-            (self.tmp / OUTPUT_MARKER).write_text('{"arcal": "output"}\n')
-        except OSError as exc:
-            self._cleanup()
-            raise InputError(f"cannot write: {exc.strerror}", source=str(self.path), field=self.flag) from None
-        except BaseException:
-            self._cleanup()
-            raise
-        self._key = os.path.abspath(self.tmp)
-        _BUILDING[self._key] = os.path.abspath(self.path)
-        return self.tmp
-
-    def _cleanup(self):
-        _BUILDING.pop(getattr(self, "_key", None), None)
-        if self.tmp is not None:
-            _remove(self.tmp)
-            self.tmp = None
-        self.lock.release()
-
-    def __exit__(self, exc_type, exc, tb):
-        if exc_type is not None:
-            self._cleanup()
-            return False
-        try:
-            raise_if_signalled()  # an interrupted command publishes nothing (the temporary is removed)
-            self._swap()
-        except OSError as exc:
-            self._cleanup()
-            raise InputError(f"cannot write: {exc.strerror}", source=str(self.path), field=self.flag) from None
-        except BaseException:
-            self._cleanup()
-            raise
-        self._cleanup()
-        return False
-
-    def _swap(self):
-        _check_dir_target(self.path, self.force, self.flag)
-        if _lstat(self.path) is None:
-            _rename_noreplace(self.tmp, self.path, self.flag)
-            self.tmp = None
-        elif _renameat2(self.tmp, self.path, _RENAME_EXCHANGE):
-            pass  # self.tmp now holds the old output: removed by _cleanup (or by the next run)
-        else:
-            old = self.parent / f".{self.path.name}{_OLD}{os.getpid()}"
-            with _signals_blocked():  # a kill -9 here is repaired by the next run (_clean_stale_for)
-                os.rename(self.path, old)
-                os.rename(self.tmp, self.path)
-            self.tmp = None
-            _remove(old)
-        _fsync_dir(self.parent)

@@ -1,5 +1,5 @@
 """The demo's helper process: answers in order, large answers and requests without a deadlock, the
-child's printing kept out of the answers, failures reported so that the caller does the work.
+child's printing kept off stdout, failures reported so that the caller does the work.
 (The called functions are the standard library's and numpy's: the helper imports them by name.)"""
 
 import math
@@ -10,10 +10,6 @@ import numpy as np
 import pytest
 
 from arcal.pipeline.helper_process import HelperGone, HelperProcess
-
-
-def _not_importable_in_the_helper():
-    return 1
 
 
 def test_answers_in_order_and_large_payloads():
@@ -35,12 +31,12 @@ def test_a_failing_call_and_a_dead_helper_raise_helper_gone():
     h = HelperProcess()
     try:
         bad = h.submit(math.sqrt, -1.0)
-        unknown = h.submit(_not_importable_in_the_helper)  # this test module is not on its path
+        unpicklable = h.submit(lambda: 1)  # cannot be sent
         ok = h.submit(operator.neg, 7)
         with pytest.raises(HelperGone, match="ValueError: math domain error"):
             bad.result()
         with pytest.raises(HelperGone, match="failed"):
-            unknown.result()
+            unpicklable.result()
         assert ok.result() == -7
         dead = h.submit(os._exit, 3)
         with pytest.raises(HelperGone, match="gone"):
@@ -51,22 +47,17 @@ def test_a_failing_call_and_a_dead_helper_raise_helper_gone():
         h.close()
 
 
-def test_unpicklable_call_is_refused_and_the_helper_is_reaped():
+def test_unpicklable_call_is_refused_and_the_helper_exits_when_closed():
     import threading
-    import time
 
     h = HelperProcess()
     try:
-        with pytest.raises(HelperGone, match="cannot send"):
-            h.submit(operator.neg, threading.Lock())
+        with pytest.raises(HelperGone, match="failed"):
+            h.submit(operator.neg, threading.Lock()).result()
         assert h.submit(operator.neg, 2).result() == -2  # the refusal did not break the helper
     finally:
         h.close()
-    for _ in range(100):  # reaped by a thread after close: no zombie is left
-        if h.proc.returncode is not None:
-            break
-        time.sleep(0.05)
-    assert h.proc.returncode == 0
+    assert h.processes and all(p.exitcode == 0 for p in h.processes)  # exited, and waited for
 
 
 @pytest.mark.slow
@@ -130,20 +121,15 @@ def test_the_camera_calibrated_from_the_stations_detections_is_the_one_from_its_
 
 
 def test_requests_waiting_counts_the_calls_behind_the_current_one():
-    """What the demo's warm-up asks before each step: 0 outside a helper; in one, the calls queued
-    behind the running one."""
-    import time
-
+    """What the demo's warm-up (the first call) asks before each step: 0 outside a helper and while
+    no other call has been submitted; 1 once one has."""
     from arcal.pipeline.helper_process import requests_waiting
 
     assert requests_waiting() == 0
     h = HelperProcess()
     try:
-        h.submit(time.sleep, 1.0)  # long enough for the calls behind it to arrive, under any load
-        seen = h.submit(requests_waiting)
-        last = h.submit(operator.add, 1, 2)
-        assert seen.result() >= 1 and last.result() == 3
         assert h.submit(requests_waiting).result() == 0
+        assert h.submit(requests_waiting).result() == 1
     finally:
         h.close()
 
@@ -171,5 +157,5 @@ def test_a_demo_that_fails_early_stops_its_helper_and_leaves_no_folder(tmp_path,
     monkeypatch.setattr(CD, "detect_display_views", fail)
     with pytest.raises(OSError, match="disk gone"):
         D.run_demo(tmp_path / "out", headset=load_headset("hololens1"), user=load_user("atypical"), quiet=True)
-    assert started and started[0].proc.poll() is not None  # gone, not still calibrating
+    assert started and started[0].processes and all(p.exitcode is not None for p in started[0].processes)  # gone
     assert list(tmp_path.iterdir()) == []

@@ -182,7 +182,7 @@ def _spaced_value_hint(message: str) -> str:
 # -- signals ------------------------------------------------------------------------------------------
 
 
-_SIGNALS = tuple(s for s in (getattr(signal, n, None) for n in ("SIGINT", "SIGTERM", "SIGHUP")) if s is not None)
+_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 
 
 def _on_signal(signum, frame):
@@ -193,20 +193,22 @@ def _on_signal(signum, frame):
 
 
 def _exit_on_signal(signum, frame):
-    """After the command's work (the ``arcal`` program's exit handlers, its last flush): a signal
-    ends the process at once with 128 + its number. Python's own Ctrl-C handler would raise in
-    whatever finaliser ran, where the exception is only printed, and the exit status would hide
-    the signal."""
+    """After the command's work (the ``arcal`` program's exit handlers, the interpreter's exit): a
+    signal ends the process at once with 128 + its number. ``os._exit``, because a raise there lands
+    in whatever finaliser runs, is only printed ("Exception ignored") and the status is 0, and
+    SIGTERM's default would hide arcal's status (tests/hard_cases/test_io.py)."""
     import os
 
     os._exit(128 + int(signum))
 
 
-def _install_signal_handlers() -> dict:
+def _set_signal_handlers(handlers: dict) -> dict:
+    """Install ``handlers`` (signal -> handler; None: the default) where this is the main thread;
+    the old ones."""
     old = {}
-    for s in _SIGNALS:
+    for s, h in handlers.items():
         try:
-            old[s] = signal.signal(s, _on_signal)
+            old[s] = signal.signal(s, signal.SIG_DFL if h is None else h)
         except (ValueError, OSError):  # not the main thread
             pass
     return old
@@ -266,16 +268,12 @@ def _main(argv, *, exit_on_signal_after: bool) -> int:
     argv = _join_spaced_units(_join_negative_values(list(sys.argv[1:] if argv is None else argv)))
     debug = "--debug" in argv
     forget_signals()
-    old_handlers = _install_signal_handlers()
+    old_handlers = _set_signal_handlers(dict.fromkeys(_SIGNALS, _on_signal))
     with collecting_warnings():
         try:
             return _run(argv, debug)
         finally:
-            for s, h in old_handlers.items():
-                try:
-                    signal.signal(s, _exit_on_signal if exit_on_signal_after else (h if h is not None else signal.SIG_DFL))
-                except (ValueError, OSError, TypeError):
-                    pass
+            _set_signal_handlers(dict.fromkeys(old_handlers, _exit_on_signal) if exit_on_signal_after else old_handlers)
             _PARSER = None
             forget_signals()  # (a library call after main() in this process is not interrupted)
 
@@ -286,7 +284,7 @@ def _run(argv, debug: bool) -> int:
         _PARSER = _add_version(build_parser(_command_word(argv)))
         args = _PARSER.parse_args(argv)
         _preload_native(getattr(args, "command", None), getattr(args, "what", None))
-        _install_signal_handlers()  # again, after the native imports
+        _set_signal_handlers(dict.fromkeys(_SIGNALS, _on_signal))  # again, after the native imports
         rc = int(args.func(args) or 0)
         raise_if_signalled()  # a signal whose raise a library swallowed: not a success
         for w in take_warnings():
@@ -330,32 +328,10 @@ def _interrupted(signum: int) -> int:
 
 
 def console_main() -> int:
-    """The ``arcal`` program: :func:`main`, then the exit handlers, the streams flushed, and the
-    process ended without the interpreter's teardown (freeing every module and array, which the
-    system reclaims at once anyway: 0.27 s after ``arcal demo``, measured). Where another
-    non-daemon thread still runs, or a stream cannot be flushed, Python exits as usual (that thread
-    is waited for). :func:`main` itself, as tests and scripts call it, returns."""
-    import atexit
-    import os
-    import threading
-
-    def flushed() -> bool:
-        try:
-            sys.stdout.flush()
-            sys.stderr.flush()
-            return True
-        except (OSError, ValueError):  # e.g. a closed pipe: leave it to the usual exit
-            return False
-
-    rc = _main(None, exit_on_signal_after=True)
-    if any(t.is_alive() and not t.daemon for t in threading.enumerate() if t is not threading.main_thread()):
-        return rc
-    if not flushed():  # (the output is out before the exit handlers run)
-        return rc
-    atexit._run_exitfuncs()
-    if not flushed():
-        return rc
-    os._exit(rc)
+    """The ``arcal`` program: :func:`main`, and after it a signal ends the process with 128 + its
+    number (:func:`_exit_on_signal`). :func:`main` itself, as tests and scripts call it, gives the
+    signal handlers back."""
+    return _main(None, exit_on_signal_after=True)
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -45,7 +45,9 @@ def _old_output(work: Path, name="st") -> dict:
 
 
 def _temporaries(work: Path):
-    return sorted(p.name for p in work.iterdir() if ".arcal-tmp-" in p.name or ".arcal-old-" in p.name)
+    """What a write leaves beside its target while it runs: the new output, the old one set aside, the lock."""
+    return sorted(p.name for p in work.iterdir() if ".partial-" in p.name or ".old-" in p.name
+                  or (p.name.startswith(".") and p.name.endswith(".lock")))
 
 
 # -- concurrent writers ---------------------------------------------------------------------------------
@@ -100,7 +102,7 @@ def _start_simulate_and_wait_for_temporary(work: Path):
     p = _arcal(["station", "simulate", "--out", "st", "--force"], work)
     t0 = time.monotonic()
     while time.monotonic() - t0 < 120:
-        tmps = [q for q in work.iterdir() if q.name.startswith(".st.arcal-tmp-")]
+        tmps = [q for q in work.iterdir() if q.name.startswith(".st.partial-")]
         # mid-write: photos taken, the display views (seconds of work) not begun. A temporary
         # with photos alone is there until the last rename: a signal sent then may come after it
         # (seen under load: exit 0, the new output in place)
@@ -166,28 +168,30 @@ def test_a_signal_whose_raise_a_library_swallows_still_interrupts_the_command(tm
     new output in place. Here the signal comes while the output is built and its raise is
     swallowed: the command still ends 128 + the signal, with the old output in place and no
     temporary left."""
+    import contextlib
+
+    import arcal.cli.psychophysics as command
     from arcal.cli.main import main
-    import arcal.io as io
 
     old = _old_output(tmp_path, "stim")
-    enter = io.atomic_output_dir.__enter__
 
-    def enter_then_a_swallowed_signal(self):
+    @contextlib.contextmanager
+    def building_then_a_swallowed_signal(*args, **kw):
         from arcal.errors import received_signal
 
-        tmp = enter(self)
-        try:
-            # to the main thread itself (a process-wide kill may wake another thread, late under
-            # load); Python runs the handler at its next step, which the loop waits for
-            signal.pthread_kill(threading.main_thread().ident, sig)
-            deadline = time.monotonic() + 600
-            while received_signal() is None and time.monotonic() < deadline:
-                time.sleep(0.001)
-        except BaseException:  # noqa: BLE001 - what a library that catches everything does
-            pass
-        return tmp
+        with atomic_output_dir(*args, **kw) as tmp:
+            try:
+                # to the main thread itself (a process-wide kill may wake another thread, late under
+                # load); Python runs the handler at its next step, which the loop waits for
+                signal.pthread_kill(threading.main_thread().ident, sig)
+                deadline = time.monotonic() + 600
+                while received_signal() is None and time.monotonic() < deadline:
+                    time.sleep(0.001)
+            except BaseException:  # noqa: BLE001 - what a library that catches everything does
+                pass
+            yield tmp
 
-    monkeypatch.setattr(io.atomic_output_dir, "__enter__", enter_then_a_swallowed_signal)
+    monkeypatch.setattr(command, "atomic_output_dir", building_then_a_swallowed_signal)
     monkeypatch.chdir(tmp_path)
     rc = main(["noparallax", "stimuli", "--out", "stim", "--force"])
     err = capsys.readouterr().err
@@ -210,25 +214,43 @@ def test_an_atomic_file_write_after_a_received_signal_is_not_published(tmp_path)
 
 
 def test_a_kill_between_two_renames_is_repaired_by_the_next_run(tmp_path):
-    """Where the filesystem cannot exchange two names atomically, the swap is two renames; a kill
-    between them leaves the old output under its old-name and no output. The next run puts it back."""
+    """A folder is replaced by two renames (the old one aside, the new one in); a kill between them
+    leaves the old output under its old-name and no output. The next run puts it back."""
     old = _old_output(tmp_path, "rep")
-    os.rename(tmp_path / "rep", tmp_path / ".rep.arcal-old-99999")  # the state a kill there leaves
+    os.rename(tmp_path / "rep", tmp_path / ".rep.old-99999")  # the state a kill there leaves
     r = subprocess.run([sys.executable, "-m", "arcal.cli.main", "noparallax", "stimuli", "--out", "rep"],
                        cwd=tmp_path, env=_env(), capture_output=True, text=True, timeout=120)
     assert r.returncode == 2 and "exists already" in r.stderr  # restored first, so not overwritten unasked
     assert _snapshot(tmp_path / "rep") == old and _temporaries(tmp_path) == []
 
 
-def test_the_two_rename_fallback_swaps_and_cleans(tmp_path, monkeypatch):
-    import arcal.io as aio
-
+def test_force_replaces_a_folder_and_cleans(tmp_path):
     _old_output(tmp_path, "rep")
-    monkeypatch.setattr(aio, "_renameat2", lambda src, dst, flags: False)  # no renameat2 here
     with atomic_output_dir(tmp_path / "rep", force=True) as tmp:
+        assert (tmp_path / ".rep.lock").is_file()  # the lock lies beside the target while it is written
         (tmp / "new.txt").write_text("new")
     assert sorted(os.listdir(tmp_path / "rep")) == [OUTPUT_MARKER, "new.txt"]
     assert _temporaries(tmp_path) == []
+
+
+def test_a_signal_between_the_two_renames_puts_the_old_output_back(tmp_path, monkeypatch):
+    from arcal.errors import Interrupted
+
+    old = _old_output(tmp_path, "rep")
+    real, calls = os.rename, []
+
+    def rename(src, dst):
+        calls.append(dst)
+        if len(calls) == 2:  # the new folder's rename into place: the signal's raise comes first
+            raise Interrupted(signal.SIGTERM)
+        return real(src, dst)
+
+    with pytest.raises(Interrupted):
+        with atomic_output_dir(tmp_path / "rep", force=True) as tmp:
+            (tmp / "new.txt").write_text("new")
+            monkeypatch.setattr(os, "rename", rename)
+    monkeypatch.undo()
+    assert _snapshot(tmp_path / "rep") == old and _temporaries(tmp_path) == []
 
 
 def test_an_error_inside_leaves_the_old_output_and_no_temporary(tmp_path):
@@ -280,20 +302,18 @@ def test_recorded_paths_name_the_final_folder(tmp_path):
 
 
 @pytest.mark.parametrize("umask", [0o022, 0o077])
-def test_outputs_take_the_umask_read_without_changing_it(tmp_path, umask):
-    """Files and folders arcal writes have the modes the user's umask gives (read, not set and set
-    back, which left a moment where another thread's new file got mode 0666)."""
+def test_outputs_take_the_umask(tmp_path, umask):
+    """Files and folders arcal writes have the modes the user's umask gives (as open() and mkdir
+    would: created with 0666 and 0777, the kernel applying the umask; never changed by arcal)."""
     import stat
-
-    from arcal.io import _umask
 
     old = os.umask(umask)
     try:
-        assert _umask() == umask
         f = atomic_write_bytes(tmp_path / "a.json", b"{}")
         with atomic_output_dir(tmp_path / "d") as tmp:
             (tmp / "x").write_text("x")
         assert stat.S_IMODE(f.stat().st_mode) == 0o666 & ~umask
         assert stat.S_IMODE((tmp_path / "d").stat().st_mode) == 0o777 & ~umask
+        assert os.umask(umask) == umask  # (unchanged)
     finally:
         os.umask(old)
