@@ -30,6 +30,10 @@ tighter than either: on a 0.7 m display a 1 mm IPD error is 3 arcmin at 2 m, and
 has sd 0.4-1.0 mm. A measurement more than 4 sd (combined) from the prior is kept but flagged: the
 user sits where the prior says nobody does, or the measurement failed.
 
+:func:`with_eye_prior` takes the eye stage's result (:class:`calibration.station.EyeCalibration`, with
+its total uncertainty) and returns a new one carrying a :class:`calibration.station.EyePosterior`;
+:func:`apply_eye_prior` does the same on the calibration file's JSON shape and returns a new dict.
+
 Why a posterior over C and not over the display: the display measurement's sd (0.25 % of d) is 4-8x
 below a unit's tolerance (1-2 %), so a prior would move d by a few per cent of its sd; for C's depth
 the two are comparable, and that is where the calibrated mode lost to the uncalibrated ones.

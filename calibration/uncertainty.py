@@ -15,6 +15,9 @@ term is ``var(x_R) + var(x_L) - 2 cov(x_L, x_R)`` (a common sideways shift of bo
 moves both centres alike and leaves the IPD).
 
 The ``full`` model (a DLT) does not use the display: its uncertainty is the fit's own.
+
+:func:`with_total_uncertainty` takes the eye stage's result (:class:`calibration.station.EyeCalibration`)
+and returns a new one carrying a :class:`calibration.station.TotalUncertainty`; nothing is edited in place.
 """
 
 from __future__ import annotations
