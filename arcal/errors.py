@@ -48,7 +48,7 @@ def reason_of(exc: BaseException, name: str | None = None) -> str:
     :class:`InputError`'s ``detail``; any other error's message less a leading ``"name: "``, ``name``
     being what the caller passed as the value's name (:mod:`arcal.units` starts its messages so).
     For re-raising as an :class:`InputError` that names the location itself."""
-    if isinstance(exc, InputError):
+    if isinstance(exc, (InputError, UnitError)) and getattr(exc, "detail", None) is not None:
         return exc.detail
     msg = str(exc)
     return msg[len(name) + 2:] if name and msg.startswith(f"{name}: ") else msg

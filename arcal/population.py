@@ -53,7 +53,7 @@ from dataclasses import asdict, dataclass, replace
 
 import numpy as np
 
-from arcal.errors import InputError, UnitError
+from arcal.errors import InputError, UnitError, reason_of
 from arcal.units import parse_angle_rad, parse_length_m
 
 __all__ = ["SEATING_SD_M", "UserDistribution", "ADULTS", "DrawnUser", "draw_user", "UnitTolerance", "read_tolerance",
@@ -195,7 +195,7 @@ def read_tolerance(table: dict, source: str) -> UnitTolerance:
         try:
             x = fn(v)
         except (UnitError, ValueError, TypeError) as exc:
-            raise InputError(str(exc).split(": ", 1)[-1], source=source, field=f"tolerance.{k}") from None
+            raise InputError(reason_of(exc, "value"), source=source, field=f"tolerance.{k}") from None
         if not (math.isfinite(x) and 0 <= x <= hi):
             raise InputError(f"{v!r} is not a plausible 1-sd tolerance (expected 0 to {hi:g} in SI units)",
                              source=source, field=f"tolerance.{k}")

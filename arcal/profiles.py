@@ -15,7 +15,7 @@ import numpy as np
 from arcal import limits
 from arcal.conventions import euler
 from arcal.display import Display, VirtualScreen, pitch_from_diagonal_fov
-from arcal.errors import InputError, UnitError
+from arcal.errors import InputError, UnitError, reason_of
 from arcal.eye import EyeModel
 from arcal.tabular import read_toml
 from arcal.units import parse_angle_rad, parse_angles_rad, parse_distance_m, parse_length_m, parse_vector_m
@@ -67,8 +67,7 @@ class _Reader:
         try:
             return parse(self.t[k])
         except (UnitError, ValueError, TypeError) as exc:
-            msg = str(exc).split(": ", 1)[-1]
-            raise InputError(msg, source=self.source, field=self._key(k)) from None
+            raise InputError(reason_of(exc), source=self.source, field=self._key(k)) from None
 
     def sub(self, k, *, required=False) -> "_Reader":
         v = self.t.get(k, {})

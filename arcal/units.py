@@ -24,18 +24,26 @@ _NUM = r"[+-]?(?:[0-9]+\.?[0-9]*|\.[0-9]+)(?:[eE][+-]?[0-9]+)?"
 _QTY = re.compile(rf"^[ \t]*({_NUM})[ \t]*([A-Za-z]*)[ \t]*$", re.ASCII)
 
 
+def _unit_error(name: str, detail: str) -> UnitError:
+    """A :class:`UnitError` whose message is ``"name: detail"``, with ``detail`` kept apart
+    (:func:`arcal.errors.reason_of` re-raises it for a location of its own)."""
+    exc = UnitError(f"{name}: {detail}")
+    exc.detail = detail
+    return exc
+
+
 def _split(text: str, what: str, units: dict, *, name: str, example_unit: str | None = None) -> tuple[float, str]:
     m = _QTY.match(str(text))
     eg = example_unit or _example_unit(units)
     if not m:
-        raise UnitError(f"{name}: cannot read {text!r} as a {what} (e.g. 1.5{eg})")
+        raise _unit_error(name, f"cannot read {text!r} as a {what} (e.g. 1.5{eg})")
     value, unit = float(m.group(1)), m.group(2)
     if not unit:
-        raise UnitError(f"{name}: {text!r} has no unit; write it with one of {', '.join(units)} (e.g. {str(text).strip()}{eg})")
+        raise _unit_error(name, f"{text!r} has no unit; write it with one of {', '.join(units)} (e.g. {str(text).strip()}{eg})")
     if unit not in units:
-        raise UnitError(f"{name}: unknown unit {unit!r} in {text!r}; expected a {what} in {', '.join(units)}")
+        raise _unit_error(name, f"unknown unit {unit!r} in {text!r}; expected a {what} in {', '.join(units)}")
     if not math.isfinite(value):
-        raise UnitError(f"{name}: {text!r} is not finite")
+        raise _unit_error(name, f"{text!r} is not finite")
     return value, unit
 
 
@@ -59,7 +67,7 @@ def parse_lengths_m(text: str, *, name: str = "lengths", example_unit: str = "m"
     """``0.5,1,2m`` (one unit at the end for all) or ``50cm,1m`` -> metres; at least one value."""
     parts = _components(text, None, name)
     if not parts or any(p == "" for p in parts):
-        raise UnitError(f"{name}: {text!r} has an empty entry; write e.g. 0.5,1,2{example_unit}")
+        raise _unit_error(name, f"{text!r} has an empty entry; write e.g. 0.5,1,2{example_unit}")
     return [parse_length_m(p, name=name, example_unit=example_unit) for p in parts]
 
 
@@ -72,7 +80,7 @@ def parse_distance_m(text: str, *, name: str = "distance") -> float:
     if m and m.group(2) == "D":
         diopters = float(m.group(1))
         if diopters < 0:
-            raise UnitError(f"{name}: {text!r}: diopters must be >= 0")
+            raise _unit_error(name, f"{text!r}: diopters must be >= 0")
         return math.inf if diopters == 0 else 1.0 / diopters
     units = dict(_LENGTH)
     units["D"] = None
@@ -89,7 +97,7 @@ def parse_angle_rad(text: str, *, name: str = "angle") -> float:
 def _components(text: str, n: int | None, name: str) -> list[str]:
     parts = [p.strip() for p in str(text).split(",")]
     if n is not None and len(parts) != n:
-        raise UnitError(f"{name}: expected {n} comma-separated values, got {len(parts)} in {text!r}")
+        raise _unit_error(name, f"expected {n} comma-separated values, got {len(parts)} in {text!r}")
     # A unit written once at the end applies to all: "0,0,-0.3m".
     m = _QTY.match(parts[-1])
     if m and m.group(2):

@@ -37,7 +37,7 @@ from pathlib import Path
 
 import numpy as np
 
-from arcal.errors import ArcalValueError, InputError, UnitError
+from arcal.errors import ArcalValueError, InputError, UnitError, reason_of
 from arcal.units import parse_length_m
 
 from arcal.tabular import read_toml  # bounded, regular files only (arcal.io's readers)
@@ -137,7 +137,7 @@ def _length(v, *, source, field):
     try:
         x = parse_length_m(v, name=field)
     except UnitError as exc:
-        raise InputError(str(exc).split(": ", 1)[-1], source=source, field=field) from None
+        raise InputError(reason_of(exc, field), source=source, field=field) from None
     if not (1e-4 <= x <= 2.0) or not math.isfinite(x):
         raise InputError(f"{v} is implausible for a board (0.1 mm to 2 m)", source=source, field=field)
     return x

@@ -13,8 +13,11 @@ def test_reason_of_strips_only_the_name_it_is_given():
         parse_length_m("64", name="--ipd")
     assert str(exc.value).startswith("--ipd: ")
     assert reason_of(exc.value, "--ipd") == str(exc.value)[len("--ipd: "):]
-    assert reason_of(exc.value, "--nc") == str(exc.value)  # another name: nothing stripped
+    # arcal.units keeps the detail apart: the same reason whatever name the caller knows
+    assert reason_of(exc.value) == reason_of(exc.value, "--nc") == str(exc.value)[len("--ipd: "):]
+    # an error without a detail: only the name given is stripped
     assert reason_of(UnitError("a: b: c"), "a") == "b: c"  # a colon in the reason stays
+    assert reason_of(UnitError("a: b: c"), "--nc") == "a: b: c"
     e = InputError("must be > 0: see the docs", source="f.toml", field="x")
     assert str(e) == "f.toml: x: must be > 0: see the docs"
     assert reason_of(e) == reason_of(e, "f.toml") == "must be > 0: see the docs"
