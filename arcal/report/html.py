@@ -141,8 +141,11 @@ def _pictures_html(recs, pictures, zoom_arcmin, arcmin_per_display_px) -> str:
 
 
 def _css_color(mode: str) -> str:
-    return {"tab:red": "#d62728", "tab:orange": "#ff7f0e", "tab:green": "#2ca02c", "tab:blue": "#1f77b4"}.get(
-        MODE_COLORS.get(mode, ""), "#888")
+    """The mode's plot colour (:data:`arcal.modes.MODES`) as CSS, grey for a mode it does not know."""
+    from matplotlib.colors import to_hex
+
+    colour = MODE_COLORS.get(mode)
+    return to_hex(colour) if colour else "#888"
 
 
 # -- sections ----------------------------------------------------------------------------------------
