@@ -5,18 +5,18 @@ OpenGL is first imported, never read from the environment deep inside. Cameras a
 OpenCV convention (x right, y down, z forward); :func:`pose_gl_from_cv` here is the single place
 where arcal flips axes to OpenGL's (x right, y up, looking down -z). See ``docs/conventions.md``.
 
-pyrender facts this adapter respects (measured on these machines, DESIGN.md): one
+pyrender facts this adapter respects (DESIGN.md): one
 ``OffscreenRenderer`` per process and size (a new one costs ~0.3 s; ``delete()`` terminates the
 shared EGL display and breaks every other live renderer, so renderers are never deleted); one scene
 is not bound to two live renderers; 4x MSAA is on.
 
 Two fast paths over pyrender's own (installed on its renderer object, nothing else changes):
 
-- colour-only readback: pyrender reads back and linearises the depth buffer on every frame (37 % of
-  a 1904 x 1904 frame, issue #14); :meth:`Renderer.render` reads the colour buffer alone, with the
-  same blit as pyrender, as RGBA (the framebuffer's layout: 1.9 ms for 1904 x 1904 into a kept
-  array, against 16 ms for PyOpenGL's RGB read into its own new array), alpha dropped and rows
-  flipped by OpenCV (3 ms): the same bytes as pyrender's image;
+- colour-only readback: pyrender reads back and linearises the depth buffer on every frame (about a third of
+  a large frame's time); :meth:`Renderer.render` reads the colour buffer alone, with the
+  same blit as pyrender, as RGBA into a kept array (the framebuffer's own layout: several times
+  cheaper than PyOpenGL's RGB read into a new array), alpha dropped and rows flipped by OpenCV:
+  the same bytes as pyrender's image;
 - a framebuffer per size: pyrender deletes and recreates its framebuffers whenever the size changes
   (+30-40 % per frame); here the last few sizes' framebuffers are kept (at most
   :data:`FRAMEBUFFER_CACHE` of them and :data:`FRAMEBUFFER_CACHE_PX` pixels beside the current one,

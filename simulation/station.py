@@ -46,9 +46,8 @@ from targets.charuco import CharucoBoard, DisplayPattern
 
 __all__ = ["simulate_station", "seat_user", "device_ipd_setting_sd_m", "R_HEAD_CAM_FORWARD", "board_poses"]
 
-#: zlib level of the capture's PNGs (lossless at any level): 1 writes a 1280 x 960 RGB view in about 21
-#: ms against 31 ms at PIL's default 6 (issue #14; 35 against 50 ms measured on the loaded 2-core machine), for
-#: files about 40 % larger (74 against 52 KiB).
+#: zlib level of the capture's PNGs (lossless at any level): 1 writes a view in about two thirds of the
+#: time of PIL's default 6, for files about 40 % larger.
 PNG_COMPRESS_LEVEL = 1
 
 #: Texture resolution of the simulated intrinsics board (pixels per square). At 160 the rendered

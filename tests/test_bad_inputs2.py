@@ -1,4 +1,4 @@
-"""Bad inputs, second round (issue #12): devices and FIFOs as inputs, files that make no physical
+"""Bad inputs, second round: devices and FIFOs as inputs, files that make no physical
 sense, provenance that does not match, outputs that must not be replaced, and the CLI's own rules
 (one error prefix, --version, no catch-all for bugs, ``--ipd 64 mm``, warnings captured).
 

@@ -1,4 +1,4 @@
-"""Bench records that can fail (issue #14 item 5): sample counts and spread on every record, targets
+"""Bench records that can fail: sample counts and spread on every record, targets
 judged on what was measured."""
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""The hot spots made fast for sweeps (issue #14) keep their output: box filter, composite, colour-only
+"""The hot spots made fast for sweeps keep their output: box filter, composite, colour-only
 readback, framebuffers kept per size, the physical view reused across modes."""
 
 from __future__ import annotations

@@ -83,7 +83,7 @@ def _rendered_scores(display_images, physical, cams, true_display, expected, P, 
 SCORER_AGREEMENT_MAX_PX = 0.1
 SCORER_AGREEMENT_MEAN_PX = 0.02
 
-#: Tracker-noise draws per (mode, depth) (issue #11): the sd of a mean over 16 draws is a quarter of
+#: Tracker-noise draws per (mode, depth): the sd of a mean over 16 draws is a quarter of
 #: one draw's.
 DEFAULT_DRAWS = 16
 

@@ -101,7 +101,7 @@ def annotate_picture(png: bytes, zoom_arcmin: float | None) -> tuple[bytes, floa
         draw.rectangle([x0 - 2, y - 3, x0 + px + 2, y + 3], fill=(255, 255, 255))
         draw.rectangle([x0, y - 1, x0 + px, y + 1], fill=(0, 0, 0))
     buf = io.BytesIO()
-    im.save(buf, format="PNG")  # zlib level 6; optimize=True: 5x the time for 2 % smaller (issue #14)
+    im.save(buf, format="PNG")  # zlib level 6: optimize=True costs several times the time for a few % smaller
     del np
     return buf.getvalue(), bar
 

@@ -1,4 +1,4 @@
-"""File-format hard cases (issue #12): the calibration file has one writer and one reader that agree,
+"""File-format hard cases: the calibration file has one writer and one reader that agree,
 provenance is checked against the inputs given, camera models make physical sense, and every
 plausibility range refuses what lies outside it, naming the file and field."""
 

@@ -1,4 +1,4 @@
-"""I/O hard cases (issue #12): concurrent writers, kill -9 and signals during a write, a kill
+"""I/O hard cases: concurrent writers, kill -9 and signals during a write, a kill
 between two renames, stale temporaries, reads bounded whatever ``st_size`` says, recorded paths.
 
 Each: the old output survives intact, nothing is left behind (or the next run removes it), and a

@@ -112,7 +112,7 @@ def test_boards_at_grazing_angles():
     assert found[88] is None  # edge-on: a clear "no board", not a guess
 
 
-# -- magnitudes pinned against closed forms (issue #12): a scaled, sign-flipped or zeroed error fails --
+# -- magnitudes pinned against closed forms: a scaled, sign-flipped or zeroed error fails --
 
 ARCMIN = 60 * 180 / math.pi
 NO_ALPHA = dict(alpha_nasal_rad=0.0, alpha_inferior_rad=0.0)

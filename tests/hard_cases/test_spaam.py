@@ -60,9 +60,9 @@ def _run(capsys, argv):
 
 
 def test_six_alignments_repeated_four_times_give_no_confident_answer(capsys):
-    """Before: LOO 0.097 px, sd z 4.2 mm, no warning, the eye at z = -189 mm (the 20-alignment fit:
-    +157.5 mm). Now merged to their 6 unique rows, which the full model refuses, as it refuses the
-    6 rows alone; a 7th unique alignment gives a fit with a warning and no leave-one-out."""
+    """Repeated rows must not pass for data (unmerged they gave a confident wrong eye, -189 mm in z
+    against the 20-alignment fit's +157.5 mm): merged to their 6 unique rows, which the full model
+    refuses, as it refuses the 6 rows alone; a 7th unique alignment gives a fit with a warning and no leave-one-out."""
     al, _ = _itoh("1")
     rep = al.subset(np.tile(np.arange(6), 4))
     with pytest.raises(DegenerateError, match=r"exactly 6 alignments unique \(24 given"):
@@ -132,7 +132,8 @@ def _plane(seed, thickness_m, noise_px=2.0):
 
 
 def test_plane_1e5_m_thick_is_refused_by_the_full_model():
-    """Before: exit 0, fx = 8 px, the eye 1.2 m off, sd in z 2.5 mm (480 times too small)."""
+    """A 10 um thick plane cannot give a full model (accepted, it put fx at 8 px and the eye 1.2 m off,
+    with an sd 480 times too small)."""
     for seed in range(5):
         al = _plane(seed, 1e-5)
         with pytest.raises(DegenerateError, match="ill-conditioned"):
@@ -201,7 +202,8 @@ def test_fit_refuses_points_behind_the_eye_it_finds(which):
 
 
 def test_gc_eye_nc_is_bounded_and_says_what_cannot_be_constrained(capsys):
-    """Before: nc ran to 1.2 m and the refusal read 'fixation point at the eye: ... nc = 1.48e+03 mm'."""
+    """nc stays within its range, and the refusal says what the alignments cannot constrain (not a
+    fixation point at the eye with nc of a metre)."""
     rc, out, err = _run(capsys, ["calibrate", "spaam", str(ITOH / "1"), "--format", "itoh", "--rows-up",
                                  "--display", str(ITOH / "Base"), "--model", "gc-eye-nc"])
     assert rc == 2 and len(err.strip().splitlines()) == 1
