@@ -148,3 +148,54 @@ def test_replay_text_has_events_and_static(far_trace, capsys):
     for word in ("fixation", "saccade", "pursuit", "vergence", "outside saccades", "static mean JND"):
         assert word in out
     assert math.isfinite(float(out.split("all")[1].split()[1]))
+
+
+def test_replay_refuses_a_doubled_column_and_a_huge_field_in_one_line(tmp_path, capsys):
+    p = tmp_path / "twice.csv"
+    p.write_text("t_s,fx_m,fy_m,fz_m,fz_m\n0,0,0,-1,-2\n0.001,0,0,-1,-2\n")
+    rc, out, err = run(["gaze", "replay", str(p)], capsys)
+    assert rc == 2 and out == "" and len(err.strip().splitlines()) == 1
+    assert f"{p}: header: column 'fz_m' appears twice in the header" in err
+    p.write_text("t_s,fx_m,fy_m,fz_m,event\n0,0,0,-1,fixation\n0.001,0,0,-1," + "x" * 200_000 + "\n")
+    rc, out, err = run(["gaze", "replay", str(p)], capsys)
+    assert rc == 2 and len(err.strip().splitlines()) == 1
+    assert f"{p}: row 3: a line of 200013 characters (at most 131072)" in err
+
+
+def test_simulate_round_trips_through_replay_of_the_file(tmp_path, capsys):
+    """The CSV that simulate writes reads back to the simulator's trace bit for bit, and the share
+    of each event in its summary is the trace's, by label."""
+    from arcal.gaze.trace import read_trace, simulate_trace
+
+    p = tmp_path / "t.csv"
+    rc, out, err = run(["gaze", "simulate", "--duration", "30s", "--rate", "500Hz", "--seed", "9", "--out", str(p),
+                        "--json"], capsys)
+    assert rc == 0, err
+    tr, back = simulate_trace(30.0, 500.0, seed=9), read_trace(p)
+    assert np.array_equal(back.t_s.view(np.uint64), tr.t_s.view(np.uint64))
+    assert np.array_equal(back.fixation_m.view(np.uint64), tr.fixation_m.view(np.uint64))
+    share = json.loads(out)["share_by_event"]
+    labels, counts = np.unique(tr.event, return_counts=True)
+    assert list(share) == labels.tolist()
+    assert list(share.values()) == [c / len(tr) for c in counts.tolist()]
+
+
+def test_frames_out_holds_the_replays_floats_exactly(far_trace, tmp_path, capsys):
+    from arcal.gaze.replay import prepare_trace, replay
+    from arcal.gaze.trace import read_trace
+    from arcal.profiles import load_headset, load_user
+
+    frames = tmp_path / "frames.csv"
+    rc, _, err = run(["gaze", "replay", str(far_trace), "--tracker-rate", "60Hz", "--latency", "35ms",
+                      "--frames-out", str(frames)], capsys)
+    assert rc == 0, err
+    viewer = load_user("average").viewer()
+    res = replay(prepare_trace(read_trace(far_trace, viewer=viewer), viewer), load_headset("hololens1").true_display(),
+                 display_rate_hz=90.0, tracker_rate_hz=60.0, latency_s=0.035)
+    rows = list(csv.DictReader(frames.open()))
+    assert [r["event"] for r in rows] == res.event.tolist()
+    back = {k: np.array([float(r[k]) if r[k] else np.nan for r in rows]) for k in ("t_s", "vergence_error_arcmin", "jnd")}
+    assert np.array_equal(back["t_s"], res.t_s)
+    assert np.array_equal(back["vergence_error_arcmin"], res.error_arcmin, equal_nan=True)
+    assert np.array_equal(back["jnd"], res.jnd, equal_nan=True)
+    assert np.isnan(res.error_arcmin).any()  # blinks: empty fields

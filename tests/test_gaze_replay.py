@@ -18,6 +18,7 @@ from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
 from arcal.cli.main import main
+from arcal.errors import InputError
 from arcal.gaze.replay import prepare_trace, replay
 from arcal.gaze.trace import GazeTrace, write_trace
 from arcal.profiles import load_headset, load_user
@@ -245,3 +246,99 @@ def test_tracker_noise_is_seeded_and_raises_the_error(setup):
     c = replay(p, display, tracker_noise_rad=math.radians(0.5), seed=2, **kw).error_arcmin
     assert np.array_equal(a, b, equal_nan=True) and not np.array_equal(a, c, equal_nan=True)
     assert np.nanmean(np.abs(a)) / JND_ARCMIN > 3 * quiet
+
+
+def _blinky_trace(n=6000, rate=1000.0, seed=0):
+    """Smooth gaze with blinks at random places (and one at the start)."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(n) / rate
+    a = 0.3 * np.sin(2 * math.pi * 0.7 * t)
+    F = np.stack([np.sin(a), 0.1 * np.cos(3 * t), -np.cos(a)], -1) * (0.5 + 0.3 * np.sin(t))[:, None]
+    ev = np.full(n, "pursuit", object)
+    for s in np.r_[0, rng.integers(0, n - 200, 8)]:
+        F[s:s + 150], ev[s:s + 150] = np.nan, "blink"
+    return GazeTrace(t, F, np.array(ev.tolist()))
+
+
+@pytest.mark.parametrize("tracker_hz, display_hz, latency", [(120.0, 90.0, 0.02), (1000.0, 1000.0, 0.013),
+                                                              (333.0, 144.0, 0.0)])
+def test_noiseless_hold_renders_with_the_predictors_held_sample(setup, tracker_hz, display_hz, latency):
+    """The noiseless hold path finds each frame's sample without the predictor: the same trace
+    row as GazePredictor.held_sample, through the tracker's index; and its frames equal those of
+    the GC update path, which goes through the predictor (1e-9 arcmin)."""
+    from arcal.gaze.replay import _HeldRows, tracker_samples
+    from arcal.gaze.strategies import GazePredictor
+
+    viewer, display, _ = setup
+    p = prepare_trace(_blinky_trace(), viewer)
+    t, _ = p.index(display_hz)
+    samples = tracker_samples(p, tracker_hz)
+    want = GazePredictor(samples, latency, "hold").held_sample(t)
+    rows = p.index(tracker_hz)[1]
+    want = want if rows is None else rows[want]
+    assert np.array_equal(_HeldRows(p, tracker_hz, latency).rows(t.copy()), want)
+    kw = dict(display_rate_hz=display_hz, tracker_rate_hz=tracker_hz, latency_s=latency, strategy="hold")
+    p2 = prepare_trace(_blinky_trace(), viewer)
+    a = replay(p2, display, **kw)
+    assert p2._gaze is None  # the hold path never formed the gaze angles
+    b = replay(p2, display, path="gc-update", **kw)
+    ok = np.isfinite(a.error_arcmin)
+    assert np.array_equal(ok, np.isfinite(b.error_arcmin)) and not ok.all()
+    assert np.abs(a.error_arcmin[ok] - b.error_arcmin[ok]).max() < 1e-9
+
+
+def test_sixty_degree_refusal_at_the_boundary(setup):
+    """prepare_trace skips the angles of gazes whose cosines are clearly above cos(60 deg); right at
+    the boundary the angles decide: a point needing 60 deg minus a hair is taken, plus a hair refused."""
+    from arcal.gaze.replay import _eyes, _gaze_kernel
+
+    viewer, _, _ = setup
+    eyes = _eyes(viewer)
+
+    def worst(P):
+        P = np.atleast_2d(P)
+        out = 0.0
+        for C, n0 in eyes:
+            ch, sh, cv, sv, _, _ = _gaze_kernel(C, n0, P)
+            out = max(out, float(np.abs(np.arctan2(sh, ch)).max()), float(np.abs(np.arctan2(sv, cv)).max()))
+        return out
+
+    lim = math.radians(60.0)
+    for direction in ((1.0, 0.0), (0.0, 1.0), (-0.7, -0.7)):  # right, up, down-left
+        def point(ang):
+            return 0.8 * np.array([math.sin(ang) * direction[0], math.sin(ang) * direction[1], -math.cos(ang)])
+        lo, hi = 0.5, 1.3  # worst(point(lo)) < lim < worst(point(hi))
+        for _ in range(200):
+            mid = 0.5 * (lo + hi)
+            lo, hi = (mid, hi) if worst(point(mid)) <= lim else (lo, mid)
+        inside, outside = point(lo), point(hi)
+        assert worst(inside) <= lim < worst(outside)
+        base = np.array([[0.0, 0.0, -1.0]] * 3)
+        F_in, F_out = base.copy(), base.copy()
+        F_in[1], F_out[2] = inside, outside
+        prepare_trace(GazeTrace([0.0, 0.01, 0.02], F_in, ["fixation"] * 3), viewer)
+        with pytest.raises(InputError, match="row 4: the fixated point needs more than 60 deg"):
+            prepare_trace(GazeTrace([0.0, 0.01, 0.02], F_out, ["fixation"] * 3), viewer)
+    # random points over a wide field: refused exactly where some angle exceeds 60 deg, at the first
+    rng = np.random.default_rng(1)
+    for _ in range(20):
+        az, el = rng.uniform(-1.3, 1.3, 400), rng.uniform(-1.2, 1.2, 400)
+        F = rng.uniform(0.3, 3.0, 400)[:, None] * np.c_[np.cos(el) * np.sin(az), np.sin(el), -np.cos(el) * np.cos(az)]
+        beyond = [worst(P) > lim for P in F]
+        tr = GazeTrace(np.arange(400) / 100, F, ["fixation"] * 400)
+        if any(beyond):
+            with pytest.raises(InputError, match=f"row {beyond.index(True) + 2}: "):
+                prepare_trace(tr, viewer)
+        else:
+            prepare_trace(tr, viewer)
+
+
+def test_gaze_angles_are_solved_when_asked(setup):
+    viewer, _, eyes = setup
+    p = prepare_trace(contract_trace(), viewer)
+    assert p._gaze is None
+    G = p.gaze_rad
+    assert p.gaze_rad is G and np.isnan(G[~p.trace.valid]).all()
+    k = 333
+    for i in range(2):
+        assert G[k, i] == pytest.approx(eyes.solve(i, p.trace.fixation_m[k]), abs=1e-12)

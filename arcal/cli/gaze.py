@@ -4,7 +4,6 @@ noisy eye tracker, and sweep latency x tracker rate x strategy against the stati
 from __future__ import annotations
 
 import argparse
-import io
 import math
 import re
 import time
@@ -149,7 +148,7 @@ def _setup(args):
 
 
 def cmd_simulate(args) -> int:
-    from arcal.gaze.trace import simulate_trace, write_trace
+    from arcal.gaze.trace import ALL_EVENTS, simulate_trace, write_trace
     from arcal.io import check_can_write
     from arcal.units import parse_length_m
 
@@ -171,8 +170,9 @@ def cmd_simulate(args) -> int:
     except ArcalValueError as exc:
         raise InputError(str(exc), field="--duration") from None
     write_trace(args.out, trace, force=args.force)
-    ev, counts = np.unique(trace.event, return_counts=True)
-    share = {e: float(c / len(trace)) for e, c in zip(ev.tolist(), counts.tolist())}
+    counts = np.bincount(trace.event_code, minlength=len(ALL_EVENTS))
+    share = {e: float(counts[k] / len(trace)) for k, e in sorted(enumerate(ALL_EVENTS), key=lambda ke: ke[1])
+             if counts[k]}  # by label, as np.unique of the labels
     out = {"out": args.out, "n_samples": len(trace), "duration_s": trace.duration_s, "rate_hz": rate, "seed": args.seed,
            "share_by_event": share, "depth_range_m": [near, far]}
     text = (f"wrote {args.out}: {len(trace)} samples at {rate:g} Hz ("
@@ -180,17 +180,26 @@ def cmd_simulate(args) -> int:
     return emit(out, args, text)
 
 
-def _frames_csv(res) -> str:
-    buf = io.StringIO()
-    buf.write("t_s,event,vergence_error_arcmin,jnd\n")
-    names = res.event
-    jnd = res.jnd
-    for t, e, err, j in zip(res.t_s.tolist(), names.tolist(), res.error_arcmin.tolist(), jnd.tolist()):
-        if math.isfinite(err):
-            buf.write(f"{t!r},{e},{err!r},{j!r}\n")
-        else:
-            buf.write(f"{t!r},{e},,\n")
-    return buf.getvalue()
+def _frames_csv(res):
+    """The frames as CSV bytes (a pyarrow buffer): ``t_s,event,vergence_error_arcmin,jnd``, floats
+    in the shortest digits that read back exactly (Arrow's formatter), error and JND empty for
+    frames without gaze."""
+    import pyarrow as pa
+    import pyarrow.csv as pacsv
+
+    from arcal.gaze.trace import ALL_EVENTS
+
+    gap = ~np.isfinite(res.error_arcmin)
+    mask = gap if gap.any() else None
+    table = pa.table({"t_s": pa.array(res.t_s, pa.float64()),
+                      "event": pa.DictionaryArray.from_arrays(pa.array(res.event_code, pa.int8()),
+                                                              pa.array(ALL_EVENTS, pa.string())),
+                      "vergence_error_arcmin": pa.array(res.error_arcmin, pa.float64(), mask=mask),
+                      "jnd": pa.array(res.jnd, pa.float64(), mask=mask)})
+    out = pa.BufferOutputStream()
+    out.write(b"t_s,event,vergence_error_arcmin,jnd\n")
+    pacsv.write_csv(table, out, pacsv.WriteOptions(include_header=False, quoting_style="none", batch_size=1 << 16))
+    return out.getvalue()
 
 
 def _event_rows(sm):
@@ -208,7 +217,7 @@ def _event_rows(sm):
 
 def cmd_replay(args) -> int:
     from arcal.gaze.replay import replay
-    from arcal.io import atomic_write_text, check_can_write
+    from arcal.io import atomic_write_bytes, check_can_write
 
     if args.frames_out:
         check_can_write(args.frames_out, force=args.force, flag="--frames-out")
@@ -217,8 +226,9 @@ def cmd_replay(args) -> int:
     latency = _latency(args.latency)
     noise = _noise(args.tracker_noise)
     headset, user, display, prepared = _setup(args)
-    import scipy.linalg  # noqa: F401  (imported before the clock starts: the filter uses them)
-    import scipy.signal  # noqa: F401
+    if args.strategy in ("filter", "saccade-aware"):
+        import scipy.linalg  # noqa: F401  (imported before the clock starts: the filter uses them)
+        import scipy.signal  # noqa: F401
 
     t0 = time.process_time()
     res = replay(prepared, display, display_rate_hz=display_rate, tracker_rate_hz=tracker_rate, latency_s=latency,
@@ -226,7 +236,7 @@ def cmd_replay(args) -> int:
     sm = res.summary()
     compute_s = time.process_time() - t0
     if args.frames_out:
-        atomic_write_text(args.frames_out, _frames_csv(res), force=args.force)
+        atomic_write_bytes(args.frames_out, memoryview(_frames_csv(res)), force=args.force)
     out = {"mean_jnd": sm["mean_jnd"], "p95_jnd": sm["p95_jnd"], "share_over_1jnd": sm["share_over_1jnd"],
            "mean_abs_error_arcmin": sm["mean_abs_error_arcmin"], "max_abs_error_arcmin": sm["max_abs_error_arcmin"],
            "n_frames": sm["n_frames"], "n_frames_without_gaze": sm["n_frames_without_gaze"],

@@ -39,7 +39,7 @@ import numpy as np
 from arcal.conventions import EYES, RAD_TO_ARCMIN
 from arcal.display import Display
 from arcal.errors import ArcalValueError, InputError
-from arcal.gaze.strategies import STRATEGIES, GazePredictor, StrategyParams, TrackerSamples
+from arcal.gaze.strategies import STRATEGIES, GazePredictor, StrategyParams, TrackerSamples, last_valid
 from arcal.gaze.trace import ALL_EVENTS, GazeTrace
 from arcal.gc_update import GCUpdater
 from arcal.perception import FIXATION_THRESHOLD_ARCMIN
@@ -56,14 +56,32 @@ _TIME_TOL = 1e-3
 
 @dataclass
 class PreparedTrace:
-    """A trace with the true gaze of the user's eyes at every sample (computed once per trace)."""
+    """A trace with the true eye points of the user's eyes at every sample (computed once per
+    trace); the gaze angles are solved when first asked for (``hold`` without tracker noise never
+    needs them)."""
 
     trace: GazeTrace
     viewer: StereoViewer
-    gaze_rad: np.ndarray  # (n, 2, 2), NaN where no gaze
     no_parallax_m: np.ndarray  # (n, 2, 3), NaN where no gaze
+    _gaze: np.ndarray | None = field(default=None, repr=False)
     _static: dict = field(default_factory=dict, repr=False)
     _index: dict = field(default_factory=dict, repr=False)
+    chunk: int = field(default=CHUNK_FRAMES, repr=False)
+
+    @property
+    def gaze_rad(self) -> np.ndarray:
+        """(n, 2, 2) ``[theta_h, theta_v]`` per eye, NaN where no gaze (solved once, then kept)."""
+        if self._gaze is None:
+            F = self.trace.fixation_m
+            G = np.empty((len(F), 2, 2))
+            for a in range(0, len(F), self.chunk):
+                P = F[a:a + self.chunk]
+                for i, (C, n0) in enumerate(_eyes(self.viewer)):
+                    ch, sh, cv, sv, _, _ = _gaze_kernel(C, n0, P)
+                    np.arctan2(sh, ch, out=G[a:a + self.chunk, i, 0])
+                    np.arctan2(sv, cv, out=G[a:a + self.chunk, i, 1])
+            self._gaze = G
+        return self._gaze
 
     def index(self, rate_hz: float):
         """Times ``t_0 + k / rate`` and the trace sample at or before each (cached per rate);
@@ -85,11 +103,18 @@ class PreparedTrace:
         return self._index["uniform"]
 
 
-def _gaze_kernel(C, n0, P):
+def _eyes(viewer: StereoViewer):
+    """Each eye's centre of rotation and its no-parallax offset at straight-ahead gaze (floats)."""
+    return [(viewer.centers_m[i], tuple(float(x) for x in viewer.models[i].offset_straight_m(e)))
+            for i, e in enumerate(EYES)]
+
+
+def _gaze_kernel(C, n0, P, out=None):
     """Closed-form gaze of one eye (docs/conventions.md, :func:`arcal.eye.solve_gaze`) for points
-    ``P`` (m, 3): the cosines and sines of theta_v and theta_h from the same closed form without
-    trigonometric calls (as :func:`arcal.eye.no_parallax_for_fixation`), then one atan2 each.
-    Returns theta_h, theta_v (m,) and N (m, 3)."""
+    ``P`` (m, 3): the cosines and sines of theta_h and theta_v from the same closed form without
+    trigonometric calls (as :func:`arcal.eye.no_parallax_for_fixation`); the angles are
+    ``atan2(sh, ch)`` and ``atan2(sv, cv)``. Returns ch, sh, cv, sv (m,), N (m, 3) (written into
+    ``out`` when given) and the smallest squared distance of a point from C."""
     n0x, n0y, n0z = n0
     qx, qy, qz = P[:, 0] - C[0], P[:, 1] - C[1], P[:, 2] - C[2]
     hxz2 = qx * qx + qz * qz
@@ -105,47 +130,54 @@ def _gaze_kernel(C, n0, P):
     sh = (n0x * qz - vz * qx) * inv
     y1 = cv * n0y + sv * n0z
     z1 = cv * n0z - sv * n0y
-    N = np.empty_like(P)
+    N = np.empty_like(P) if out is None else out
     N[:, 0] = C[0] + ch * n0x - sh * z1
     N[:, 1] = C[1] + y1
     N[:, 2] = C[2] + sh * n0x + ch * z1
-    return np.arctan2(sh, ch), np.arctan2(sv, cv), N, float(np.fmin.reduce(qq))
+    return ch, sh, cv, sv, N, float(np.fmin.reduce(qq))
+
+
+#: cos(60 deg) with a margin: a gaze whose two cosines both exceed it is surely within 60 deg
+#: (its angles are then checked no further); the others get their angles.
+_COS_60_MARGIN = 0.5 + 1e-6
 
 
 def prepare_trace(trace: GazeTrace, viewer: StereoViewer, *, chunk: int = CHUNK_FRAMES) -> PreparedTrace:
-    """Solve the gaze of both eyes for every sample of ``trace`` (closed form, batched; equal to
-    :func:`arcal.eye.solve_gaze` to rounding).
+    """Solve the eye points of both eyes for every sample of ``trace`` (closed form, batched; equal
+    to :func:`arcal.eye.solve_gaze` to rounding); the gaze angles follow when first needed.
 
     Refuses fixated points within 2 cm of an eye's centre of rotation, or that need more than
     60 deg of eye rotation (beyond the eye's range), naming the trace and its first such row.
     """
     F = trace.fixation_m
     n = len(F)
-    ok = trace.valid
-    G = np.empty((n, 2, 2))
     N = np.empty((n, 2, 3))
     src = trace.source or "trace"
-    eyes = [(viewer.centers_m[i], tuple(float(x) for x in viewer.models[i].offset_straight_m(e))) for i, e in enumerate(EYES)]
-    worst = 0.0
-    lim = math.radians(60.0)
-    for a in range(0, n, chunk):  # rows without gaze are NaN and stay NaN; fmin/fmax skip them
+    eyes = _eyes(viewer)
+    wide = []  # chunks' rows whose cosines come near cos(60 deg): their angles decide
+    for a in range(0, n, chunk):  # rows without gaze are NaN and stay NaN; fmin and comparisons skip them
         b = min(a + chunk, n)
         P = F[a:b]
         for i, (C, n0) in enumerate(eyes):
-            th, tv, Ni, qq_min = _gaze_kernel(C, n0, P)
+            ch, sh, cv, sv, _, qq_min = _gaze_kernel(C, n0, P, out=N[a:b, i])
             if qq_min < 0.02 ** 2:
                 d2 = np.sum((P - C) ** 2, axis=1)
                 raise InputError(f"row {a + int(np.argmax(d2 < 0.02 ** 2)) + 2}: fixated point within 2 cm of the "
                                  f"{EYES[i]} eye", source=src, field="fx_m")
-            G[a:b, i, 0], G[a:b, i, 1] = th, tv
-            N[a:b, i] = Ni
-            worst = max(worst, float(np.fmax.reduce(np.abs(th))), float(np.fmax.reduce(np.abs(tv))))
-    if worst > lim:
-        wide = np.nonzero(ok & (np.abs(G).reshape(n, 4).max(axis=1) > lim))[0]
-        if len(wide):
-            raise InputError(f"row {wide[0] + 2}: the fixated point needs more than 60 deg of eye rotation",
-                             source=src, field="fx_m")
-    return PreparedTrace(trace, viewer, G, N)
+            near = (ch < _COS_60_MARGIN) | (cv < _COS_60_MARGIN)
+            if near.any():
+                wide.append(a + np.flatnonzero(near))
+    if wide:
+        rows = np.unique(np.concatenate(wide))
+        lim = math.radians(60.0)
+        beyond = np.zeros(len(rows), bool)
+        for C, n0 in eyes:
+            ch, sh, cv, sv, _, _ = _gaze_kernel(C, n0, F[rows])
+            beyond |= (np.abs(np.arctan2(sh, ch)) > lim) | (np.abs(np.arctan2(sv, cv)) > lim)
+        if beyond.any():
+            raise InputError(f"row {int(rows[np.argmax(beyond)]) + 2}: the fixated point needs more than 60 deg of eye "
+                             "rotation", source=src, field="fx_m")
+    return PreparedTrace(trace, viewer, N, chunk=chunk)
 
 
 def _trace_index(t_trace: np.ndarray, times: np.ndarray, *, uniform: bool | None = None) -> np.ndarray:
@@ -325,6 +357,31 @@ def _eye_points_kernel(C, n0, th, tv):
 PATHS = ("closed-form", "gc-update")
 
 
+class _HeldRows:
+    """``hold`` with a noiseless tracker: the trace row each display frame renders with, the row
+    of :meth:`GazePredictor.held_sample`'s sample (the same arithmetic), without forming the
+    tracker's gaze angles."""
+
+    def __init__(self, prepared: PreparedTrace, rate_hz: float, latency_s: float):
+        _check_rate(rate_hz, "tracker")
+        s_t, rows = prepared.index(rate_hz)
+        valid = prepared.trace.valid if rows is None else prepared.trace.valid[rows]
+        lv = None if valid.all() else last_valid(valid)  # gaps: the last valid sample
+        if rows is None:
+            self.lookup = lv
+        else:
+            self.lookup = rows if lv is None else rows[lv]
+        self.t0 = float(s_t[0]) + float(latency_s)
+        self.rate = float(rate_hz)
+        self.n = len(s_t)
+
+    def rows(self, frame_t_s: np.ndarray) -> np.ndarray:
+        j = (frame_t_s - self.t0) * self.rate + 1e-6
+        np.maximum(j, 0.0, out=j)
+        j = np.minimum(j.astype(np.int64), self.n - 1)  # truncation = floor for j >= 0
+        return j if self.lookup is None else self.lookup[j]
+
+
 def replay(prepared: PreparedTrace, display: Display, *, display_rate_hz: float, tracker_rate_hz: float,
            latency_s: float, tracker_noise_rad: float = 0.0, strategy: str = "hold",
            params: StrategyParams = StrategyParams(), seed: int = 0, with_static: bool = True,
@@ -346,50 +403,42 @@ def replay(prepared: PreparedTrace, display: Display, *, display_rate_hz: float,
         raise ArcalValueError(f"latency must be between 0 and 10 s, got {latency_s!r} s")
     trace, viewer = prepared.trace, prepared.viewer
     t, fi = prepared.index(display_rate_hz)
-    samples = tracker_samples(prepared, tracker_rate_hz, noise_rad=tracker_noise_rad, seed=seed)
-    predictor = GazePredictor(samples, latency_s, strategy, params)
-    held = np.zeros(len(t), bool)
+    upd = GCUpdater(viewer, display) if path == "gc-update" else None
+    # hold with a noiseless tracker renders with a sample's true gaze: its eye points N(theta) are
+    # the ones solved for that sample already (Eq. 2 at the same angles), so they are reused and
+    # the tracker's angles are never formed
+    reuse = strategy == "hold" and tracker_noise_rad == 0.0 and upd is None
+    if reuse:
+        hold = _HeldRows(prepared, tracker_rate_hz, latency_s)
+        n_samples = hold.n
+    else:
+        samples = tracker_samples(prepared, tracker_rate_hz, noise_rad=tracker_noise_rad, seed=seed)
+        predictor = GazePredictor(samples, latency_s, strategy, params)
+        n_samples = len(samples.t_s)
     F, Nall = trace.fixation_m, prepared.no_parallax_m
     identity = fi is None
     ok = trace.valid if identity else trace.valid[fi]
-    all_ok = bool(ok.all())
     scr = _Screens(display)
-    eyes = [(viewer.centers_m[i], tuple(float(x) for x in viewer.models[i].offset_straight_m(e))) for i, e in enumerate(EYES)]
-    upd = GCUpdater(viewer, display) if path == "gc-update" else None
+    eyes = _eyes(viewer)
     n = len(t)
-    err = np.full(n, np.nan) if not all_ok else np.empty(n)
-    # hold with a noiseless tracker renders with a sample's true gaze: its eye points N(theta) are
-    # the ones solved for that sample already (Eq. 2 at the same angles), so they are reused
-    reuse = strategy == "hold" and tracker_noise_rad == 0.0 and upd is None
-    sample_rows = prepared.index(tracker_rate_hz)[1] if reuse else None
+    err = np.empty(n)
+    held = np.zeros(n, bool)
+    # frames without a true fixation go through with the others (NaN in, NaN out) and are set to
+    # NaN at the end: no gathers of the frames with gaze
     for a in range(0, n, chunk):
         b = min(a + chunk, n)
-        if reuse:
-            js = predictor.held_sample(t[a:b])
-            Es = Nall[js] if sample_rows is None else Nall[sample_rows[js]]
-            gz = None
-        else:
-            gz, held[a:b] = predictor.predict(t[a:b])
         if identity:
             X, Nt = F[a:b], Nall[a:b]
         else:
             sel = fi[a:b]
             X, Nt = F[sel], Nall[sel]
-        rows = None
-        if not all_ok:
-            m = ok[a:b]
-            if not m.all():
-                rows = np.nonzero(m)[0]
-                if rows.size == 0:
-                    continue
-                X, Nt = X[rows], Nt[rows]
-                if reuse:
-                    Es = Es[rows]
-                else:
-                    gz = gz[rows]
+        if reuse:
+            Es = Nall[hold.rows(t[a:b])]
+        else:
+            gz, held[a:b] = predictor.predict(t[a:b])
+            if upd is not None:
+                V, P = upd.update_batch(gz, dtype=np.float64, threads=1)
         e = None
-        if upd is not None:
-            V, P = upd.update_batch(gz, dtype=np.float64, threads=1)
         for i in range(2):
             if reuse:
                 Sx, Sz = scr.hit_xz(i, Es[:, i, 0], Es[:, i, 1], Es[:, i, 2], X)
@@ -401,16 +450,14 @@ def replay(prepared: PreparedTrace, display: Display, *, display_rate_hz: float,
             Nx, Nz = Nt[:, i, 0], Nt[:, i, 2]
             ang = _azimuth_difference(Sx - Nx, Sz - Nz, X[:, 0] - Nx, X[:, 2] - Nz)
             e = ang if e is None else e - ang
-        e *= RAD_TO_ARCMIN
-        if rows is None:
-            err[a:b] = e
-        else:
-            err[rows + a] = e
+        np.multiply(e, RAD_TO_ARCMIN, out=err[a:b])
+    if not ok.all():
+        err[~ok] = np.nan
     s_err = static_error_arcmin(prepared, display, display_rate_hz) if with_static else np.full(n, np.nan)
     params_out = {"strategy": strategy, "display_rate_hz": float(display_rate_hz),
                   "tracker_rate_hz": float(tracker_rate_hz), "latency_ms": latency_s * 1e3,
                   "tracker_noise_deg": math.degrees(tracker_noise_rad), "seed": seed, "n_frames": n,
-                  "n_tracker_samples": len(samples.t_s), "trace_rate_hz": trace.rate_hz, "path": path}
+                  "n_tracker_samples": n_samples, "trace_rate_hz": trace.rate_hz, "path": path}
     codes = trace.event_code if identity else trace.event_code[fi]
     return ReplayResult(t, codes, err, s_err, held, params_out)
 
@@ -442,20 +489,23 @@ def static_error_arcmin(prepared: PreparedTrace, display: Display, display_rate_
     ok = trace.valid if fi is None else trace.valid[fi]
     E = prepared.viewer.static_points_m()
     scr = _Screens(display)
-    err = np.full(len(t), np.nan)
-    idx = np.nonzero(ok)[0]
-    src = idx if fi is None else fi[idx]
-    for a in range(0, len(idx), chunk):
-        sel = src[a:a + chunk]
-        if fi is None and len(sel) and sel[-1] - sel[0] == len(sel) - 1:
-            sel = slice(int(sel[0]), int(sel[-1]) + 1)  # a contiguous run: a view, no gather
-        X, Nt = trace.fixation_m[sel], prepared.no_parallax_m[sel]
+    F, Nall = trace.fixation_m, prepared.no_parallax_m
+    err = np.empty(len(t))
+    for a in range(0, len(t), chunk):  # frames without gaze: NaN through, set below (as in replay)
+        b = min(a + chunk, len(t))
+        if fi is None:
+            X, Nt = F[a:b], Nall[a:b]
+        else:
+            sel = fi[a:b]
+            X, Nt = F[sel], Nall[sel]
         e = None
         for i in range(2):
             Sx, Sz = scr.hit_xz(i, *E[i].tolist(), X)
             Nx, Nz = Nt[:, i, 0], Nt[:, i, 2]
             ang = _azimuth_difference(Sx - Nx, Sz - Nz, X[:, 0] - Nx, X[:, 2] - Nz)
             e = ang if e is None else e - ang
-        err[idx[a:a + chunk]] = e * RAD_TO_ARCMIN
+        np.multiply(e, RAD_TO_ARCMIN, out=err[a:b])
+    if not ok.all():
+        err[~ok] = np.nan
     prepared._static[key] = err
     return err

@@ -36,7 +36,7 @@ import numpy as np
 from arcal.errors import ArcalValueError
 
 __all__ = ["STRATEGIES", "TrackerSamples", "StrategyParams", "available_sample", "predict_gaze", "GazePredictor",
-           "kalman_cv_gain", "kalman_cv_filter"]
+           "kalman_cv_gain", "kalman_cv_filter", "last_valid"]
 
 STRATEGIES = ("hold", "extrapolate", "filter", "saccade-aware")
 
@@ -88,7 +88,7 @@ def available_sample(samples: TrackerSamples, frame_t_s, latency_s: float) -> np
     return np.minimum(j.astype(np.int64), len(samples.t_s) - 1)  # truncation = floor for j >= 0
 
 
-def _last_valid(valid: np.ndarray) -> np.ndarray:
+def last_valid(valid: np.ndarray) -> np.ndarray:
     """For each sample, the index of the last valid sample at or before it (the first valid one
     for samples before any)."""
     if not valid.any():
@@ -174,7 +174,7 @@ class GazePredictor:
         g = samples.gaze_rad.reshape(n, 4)
         valid = samples.valid
         self._all_valid = bool(valid.all())
-        self._lv = _last_valid(valid)
+        self._lv = last_valid(valid)
         if self._all_valid:
             self._g = g
         else:  # gaps: the last valid sample

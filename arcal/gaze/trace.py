@@ -16,6 +16,11 @@ CSV layouts read by :func:`read_trace`
     two visual axes, drawn from each eye's no-parallax point N(theta), pass closest (the midpoint
     of their common perpendicular); this needs the user's eye model. Empty rows are dropouts.
 
+Columns are found by name (others are ignored; a name given twice is refused); rows are numbered by
+their line in the file (the header is row 1), blank lines skipped; a line longer than
+:data:`MAX_LINE_CHARS` is refused. :func:`write_trace` writes every float with the shortest digits
+that read back as the same float64.
+
 The simulator's saccades follow the main sequence
 -------------------------------------------------
 Saccade duration grows linearly with amplitude, ``D = 21 ms + 2.2 ms/deg * A`` (the relation
@@ -34,8 +39,10 @@ main sequence.
 from __future__ import annotations
 
 import csv
-import io
 import math
+import os
+import re
+import stat
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -51,6 +58,10 @@ __all__ = [
     "simulate_trace",
     "write_trace",
     "read_trace",
+    "trace_csv_bytes",
+    "trace_csv_text",
+    "MAX_TRACE_BYTES",
+    "MAX_LINE_CHARS",
     "fixation_from_eye_directions",
     "fixation_point",
     "LAYOUTS",
@@ -69,6 +80,16 @@ LAYOUTS = {
 ALL_EVENTS = EVENTS + ("dropout",)
 _KNOWN_EVENTS = ALL_EVENTS
 _CODE = {e: i for i, e in enumerate(ALL_EVENTS)}
+
+
+def _rows_finite(X: np.ndarray) -> np.ndarray:
+    """(n,) bool: rows of ``X`` (n, k) whose entries are all finite (column by column: several
+    times faster than ``np.isfinite(X).all(axis=1)`` on a few columns)."""
+    fin = np.isfinite(X)
+    ok = fin[:, 0].copy()
+    for j in range(1, X.shape[1]):
+        ok &= fin[:, j]
+    return ok
 
 
 def event_codes(labels) -> np.ndarray:
@@ -124,7 +145,7 @@ class GazeTrace:
         object.__setattr__(self, "t_s", t)
         object.__setattr__(self, "fixation_m", F)
         object.__setattr__(self, "event_code", ev)
-        object.__setattr__(self, "_valid", np.all(np.isfinite(F), axis=-1))
+        object.__setattr__(self, "_valid", _rows_finite(F))
 
     @property
     def event(self) -> np.ndarray:
@@ -222,13 +243,15 @@ def simulate_trace(duration_s: float, rate_hz: float, *, seed: int = 0, depth_ra
     movement_next = False
 
     def fill(t0, t1, code, fn):
+        """Samples in [t0, t1): ``fn(tau)`` of the segment's fraction ``tau``, or the point ``fn``
+        itself where it is an array (a fixation), or nothing (None: no gaze)."""
         i0 = int(math.ceil(t0 * rate_hz - 1e-9))
         i1 = min(int(math.ceil(t1 * rate_hz - 1e-9)), n)
         if i1 > i0:
-            tau = (t[i0:i1] - t0) / (t1 - t0)
-            out = fn(tau)
-            if out is not None:
-                F[i0:i1] = out
+            if isinstance(fn, np.ndarray):
+                F[i0:i1] = fn
+            elif fn is not None:
+                F[i0:i1] = fn((t[i0:i1] - t0) / (t1 - t0))
             codes[i0:i1] = code
 
     def inside(dd):
@@ -238,8 +261,7 @@ def simulate_trace(duration_s: float, rate_hz: float, *, seed: int = 0, depth_ra
     while tc < duration_s:
         if not movement_next:
             dur = rng.uniform(0.15, 0.5)
-            P = fixation_point(d, r)
-            fill(tc, tc + dur, 0, lambda tau, P=P: np.broadcast_to(P, tau.shape + (3,)))
+            fill(tc, tc + dur, 0, fixation_point(d, r))
             tc += dur
             movement_next = True
             continue
@@ -270,7 +292,7 @@ def simulate_trace(duration_s: float, rate_hz: float, *, seed: int = 0, depth_ra
             else:
                 prof = lambda tau: tau  # noqa: E731
             fill(tc, tc + dur, 1 if kind == 0 else 2,
-                 lambda tau, d0=d, d1=d1, r=r, prof=prof: fixation_point(_slerp(d0, d1, prof(tau)), np.full(tau.shape, r)))
+                 lambda tau, d0=d, d1=d1, r=r, prof=prof: fixation_point(_slerp(d0, d1, prof(tau)), r))
             d = d1
         elif kind == 2:  # vergence: depth change along a raised cosine in diopters
             D0 = 1.0 / r
@@ -286,43 +308,487 @@ def simulate_trace(duration_s: float, rate_hz: float, *, seed: int = 0, depth_ra
             r = r1
         else:  # blink: no gaze; the eyes come back where they were
             dur = rng.uniform(0.1, 0.3)
-            fill(tc, tc + dur, 4, lambda tau: None)
+            fill(tc, tc + dur, 4, None)
         tc += dur
     return GazeTrace(t, F, codes, meta={"seed": seed, "rate_hz": rate_hz, "simulated": True})
 
 
 # -- files ------------------------------------------------------------------------------------------
 
+#: A line of a trace CSV is at most this many characters (a row of numbers needs about 200); a
+#: longer line is refused, naming its row.
+MAX_LINE_CHARS = 128 * 1024
+#: pyarrow's CSV block (bytes): far longer than any line the fast path takes (it first checks that
+#: none reaches MAX_LINE_CHARS bytes), so no row straddles more than two blocks.
+_BLOCK_BYTES = 1 << 20
+_BOM = b"\xef\xbb\xbf"
+_HEADER = ",".join(LAYOUTS["fixation"]) + ",event"
+_EMPTY_EVENT, _UNKNOWN_EVENT = -2, -1
+#: Line breaks, as pyarrow's reader and Python's csv know them (not str.splitlines' form feeds etc.)
+_LINE_BREAK = re.compile(r"\r\n|\r|\n")
 
-def _fmt(x: float) -> str:
-    return "" if not math.isfinite(x) else repr(float(x))
+
+#: Rows per part of the CSV that :func:`trace_csv_bytes` formats in its own thread.
+_WRITE_PART_ROWS = 1 << 17
+
+
+def _coordinate_column(v: np.ndarray, gap: np.ndarray):
+    """One coordinate for the CSV writer, empty where ``gap``. Runs of the same value (a fixation
+    holds its point) are formatted once, as Arrow's writer formats a float (its cast to string),
+    and repeated: the same text, less formatting. Runs are of identical bits (0.0 and -0.0 differ)
+    and of one kind, with or without gaze."""
+    import pyarrow as pa
+    import pyarrow.compute as pc
+
+    mask = gap if gap.any() else None
+    if len(v) < 2:
+        return pa.array(v, pa.float64(), mask=mask)
+    bits = v.view(np.int64)
+    new = np.empty(len(v), bool)
+    new[0] = True
+    np.not_equal(bits[1:], bits[:-1], out=new[1:])
+    if mask is not None:
+        new[1:] |= gap[1:] != gap[:-1]
+    starts = np.flatnonzero(new)
+    if len(starts) > 0.75 * len(v):  # few repeats: formatting each value is cheaper
+        return pa.array(v, pa.float64(), mask=mask)
+    text = pc.cast(pa.array(v[starts], pa.float64(), mask=None if mask is None else gap[starts]), pa.string())
+    return text.take(pa.array(np.cumsum(new, dtype=np.int32) - 1))
+
+
+def _csv_part(trace: GazeTrace, a: int, b: int):
+    """Rows ``a:b`` of the trace as CSV lines (no header)."""
+    import pyarrow as pa
+    import pyarrow.csv as pacsv
+
+    F = trace.fixation_m[a:b]
+    gap = ~trace.valid[a:b]
+    cols = {"t_s": pa.array(trace.t_s[a:b], pa.float64())}
+    for k, name in enumerate(LAYOUTS["fixation"][1:]):
+        cols[name] = _coordinate_column(np.ascontiguousarray(F[:, k]), gap)
+    cols["event"] = pa.DictionaryArray.from_arrays(pa.array(trace.event_code[a:b], pa.int8()),
+                                                   pa.array(ALL_EVENTS, pa.string()))
+    out = pa.BufferOutputStream()
+    # labels and numbers never need quotes (the header is written without them by the caller)
+    pacsv.write_csv(pa.table(cols), out, pacsv.WriteOptions(include_header=False, quoting_style="none",
+                                                            batch_size=1 << 16))
+    return out.getvalue()
+
+
+#: The longest row :func:`_csv_buffer` can write: four floats of at most 24 characters, four commas,
+#: the longest label and the line break.
+_MAX_ROW_BYTES = 4 * 24 + 4 + max(len(e) for e in ALL_EVENTS) + 1
+
+
+def _csv_buffer(trace: GazeTrace):
+    """The trace as CSV in the ``fixation`` layout: a pyarrow buffer of ASCII bytes (no copy).
+
+    Formatting the floats is most of the work: a long trace is formatted in parts on two threads
+    (Arrow releases the GIL), each part copied in order into one buffer allocated for the longest
+    rows (its untouched tail is never faulted in): the same bytes as one part, one copy of the
+    output, and the parts' memory reused."""
+    import pyarrow as pa
+
+    n = len(trace)
+    head = (_HEADER + "\n").encode("ascii")
+    out = pa.allocate_buffer(len(head) + n * _MAX_ROW_BYTES)
+    w = pa.FixedSizeBufferWriter(out)
+    w.write(head)
+    bounds = [(a, min(a + _WRITE_PART_ROWS, n)) for a in range(0, n, _WRITE_PART_ROWS)]
+    if len(bounds) > 1:
+        from concurrent.futures import ThreadPoolExecutor
+
+        with ThreadPoolExecutor(2) as pool:
+            for part in pool.map(lambda ab: _csv_part(trace, *ab), bounds):
+                w.write(part)
+    else:
+        w.write(_csv_part(trace, 0, n))
+    return out.slice(0, w.tell())
+
+
+def trace_csv_bytes(trace: GazeTrace) -> bytes:
+    """The trace as CSV in the ``fixation`` layout (ASCII bytes). Every float is written with the
+    shortest digits that read back as the same float64 (Arrow's formatter: ``0``, ``0.001``,
+    ``1e-7``, ``-0``); rows without gaze leave ``fx_m, fy_m, fz_m`` empty."""
+    return _csv_buffer(trace).to_pybytes()
 
 
 def trace_csv_text(trace: GazeTrace) -> str:
-    """The trace in the ``fixation`` layout, every float written exactly (shortest round trip)."""
-    buf = io.StringIO()
-    buf.write("t_s,fx_m,fy_m,fz_m,event\n")
-    for t, (x, y, z), e in zip(trace.t_s.tolist(), trace.fixation_m.tolist(), trace.event.tolist()):
-        buf.write(f"{_fmt(t)},{_fmt(x)},{_fmt(y)},{_fmt(z)},{e}\n")
-    return buf.getvalue()
+    """:func:`trace_csv_bytes` as text."""
+    return trace_csv_bytes(trace).decode("ascii")
 
 
 def write_trace(path, trace: GazeTrace, *, force: bool = False) -> Path:
-    """Write ``trace`` as CSV (``fixation`` layout), atomically."""
-    from arcal.io import atomic_write_text
+    """Write ``trace`` as CSV (``fixation`` layout, :func:`trace_csv_bytes`), atomically; its floats
+    read back exactly."""
+    from arcal.io import atomic_write_bytes
 
-    return atomic_write_text(path, trace_csv_text(trace), force=force)
+    return atomic_write_bytes(path, memoryview(_csv_buffer(trace)), force=force)
 
 
 def _open_trace(path) -> Path:
     p = Path(path)
-    if not p.exists():
-        raise InputError("no such file", source=str(p))
-    if p.is_dir():
+    try:
+        st = p.stat()
+    except FileNotFoundError:
+        raise InputError("no such file", source=str(p)) from None
+    except PermissionError:
+        raise InputError("permission denied", source=str(p)) from None
+    except OSError as exc:
+        raise InputError(f"cannot read: {exc.strerror}", source=str(p)) from None
+    if stat.S_ISDIR(st.st_mode):
         raise InputError("is a folder, expected a gaze trace CSV", source=str(p))
-    if p.stat().st_size > MAX_TRACE_BYTES:
-        raise InputError(f"file larger than {MAX_TRACE_BYTES // 1024 ** 3} GiB", source=str(p))
+    _check_trace_stat(p, st)
     return p
+
+
+def _check_trace_stat(p: Path, st) -> None:
+    if not stat.S_ISREG(st.st_mode):
+        raise InputError("is not a regular file, expected a gaze trace CSV", source=str(p))
+    if st.st_size > MAX_TRACE_BYTES:
+        limit = (f"{MAX_TRACE_BYTES / 1024 ** 3:g} GiB" if MAX_TRACE_BYTES >= 1024 ** 3
+                 else f"{MAX_TRACE_BYTES} bytes")
+        raise InputError(f"file larger than {limit} ({st.st_size} bytes)", source=str(p))
+    if st.st_size == 0:
+        raise _empty_file(str(p))
+
+
+def _map_trace(p: Path):
+    """The file's bytes memory-mapped read-only (no copy: a trace is hundreds of MB). Opened as
+    :mod:`arcal.io` opens its inputs: non-blocking (a FIFO swapped in cannot hang the open) and
+    checked again on the open descriptor (a regular file, within MAX_TRACE_BYTES, not empty)."""
+    import mmap
+
+    try:
+        fd = os.open(p, os.O_RDONLY | os.O_NONBLOCK | os.O_CLOEXEC)
+    except PermissionError:
+        raise InputError("permission denied", source=str(p)) from None
+    except OSError as exc:
+        raise InputError(f"cannot read: {exc.strerror}", source=str(p)) from None
+    try:
+        st = os.fstat(fd)
+        _check_trace_stat(p, st)
+        return mmap.mmap(fd, st.st_size, access=mmap.ACCESS_READ)  # keeps its own descriptor
+    except OSError as exc:
+        raise InputError(f"cannot read: {exc.strerror}", source=str(p)) from None
+    finally:
+        os.close(fd)
+
+
+def _empty_file(src):
+    return InputError("empty file; expected a header " + _HEADER, source=src)
+
+
+def _long_line(src, lineno, n):
+    return InputError(f"row {lineno}: a line of {n} characters (at most {MAX_LINE_CHARS}); not a gaze trace row",
+                      source=src)
+
+
+@dataclass(frozen=True)
+class _Header:
+    """What a trace's header says: its layout and where its columns are."""
+
+    names: tuple
+    layout: str
+    idx: tuple  # positions of the layout's columns (time first)
+    ev_idx: int | None  # position of ``event``, if any
+
+    @property
+    def cols(self):
+        return LAYOUTS[self.layout]
+
+
+def _parse_header(line: str, src: str) -> _Header:
+    """The header row: its layout (the first whose columns are all present); a column named twice
+    is refused (which one is meant would be a guess)."""
+    try:
+        header = [h.strip() for h in next(csv.reader([line]))]
+    except csv.Error as exc:
+        raise InputError(f"malformed CSV header ({exc})", source=src, field="header") from None
+    first = {}
+    for k, h in enumerate(header):
+        if h and h in first:
+            raise InputError(f"column {h!r} appears twice in the header (columns {first[h] + 1} and {k + 1})",
+                             source=src, field="header")
+        first.setdefault(h, k)
+    for name, cols in LAYOUTS.items():
+        if all(c in first for c in cols):
+            return _Header(tuple(header), name, tuple(first[c] for c in cols), first.get("event"))
+    raise InputError(f"header {','.join(header)!r} is neither layout: "
+                     + " or ".join(",".join(c) for c in LAYOUTS.values()), source=src, field="header")
+
+
+def _event_code(label: str, *, has_coords: bool, has_event_column: bool):
+    """The code of a (stripped) event label; a row without one is a dropout when it has no
+    coordinates, a fixation in a log without an event column, and refused otherwise (None)."""
+    if label:
+        return _CODE.get(label, _UNKNOWN_EVENT)
+    if not has_coords:
+        return _CODE["dropout"]
+    return None if has_event_column else _CODE["fixation"]
+
+
+def _parse_row(row, lineno: int, hd: _Header, src: str):
+    """One data row of the reference parser: ``(t, coordinates, event code)``, or None for a blank
+    row. Every refusal names the row (its line in the file) and the column."""
+    if not row or all(not c.strip() for c in row):
+        return None
+    if len(row) < len(hd.names):
+        raise InputError(f"row {lineno}: {len(row)} fields, the header has {len(hd.names)}", source=src)
+    cols = hd.cols
+    ts = row[hd.idx[0]].strip()
+    try:
+        t = float(ts)
+    except ValueError:
+        raise InputError(f"row {lineno}: not a number: {ts!r}", source=src, field="t_s") from None
+    vals = [row[i].strip() for i in hd.idx[1:]]
+    nums = [math.nan] * len(vals)
+    if any(vals):
+        for k, v in enumerate(vals):
+            try:
+                nums[k] = float(v)
+            except ValueError:
+                raise InputError(f"row {lineno}: not a number: {v!r} (leave all coordinates empty for a blink "
+                                 "or dropout)", source=src, field=cols[1 + k]) from None
+            if not math.isfinite(nums[k]):
+                raise InputError(f"row {lineno}: not finite: {v!r}", source=src, field=cols[1 + k])
+    ev = row[hd.ev_idx].strip() if hd.ev_idx is not None else ""
+    code = _event_code(ev, has_coords=any(vals), has_event_column=hd.ev_idx is not None)
+    if code == _UNKNOWN_EVENT:
+        raise InputError(f"row {lineno}: unknown event {ev!r} (known: {', '.join(_KNOWN_EVENTS)})",
+                         source=src, field="event")
+    if code is None:
+        raise InputError(f"row {lineno}: empty event", source=src, field="event")
+    return t, nums, code
+
+
+def _read_reference(src: str, text: str, viewer) -> GazeTrace:
+    """The row-by-row parser (Python's csv): the reference the fast path agrees with, used for the
+    files the fast path does not take (and to word its refusals)."""
+    lines = _LINE_BREAK.split(text)
+    if lines and lines[-1] == "":
+        lines.pop()  # after the last line break
+    if not lines or not lines[0].strip():
+        raise _empty_file(src)
+    if len(lines[0]) > MAX_LINE_CHARS:
+        raise _long_line(src, 1, len(lines[0]))
+    hd = _parse_header(lines[0], src)
+    for i, line in enumerate(lines[1:], start=2):
+        if len(line) > MAX_LINE_CHARS:
+            raise _long_line(src, i, len(line))
+    n_max = len(lines) - 1
+    t = np.empty(n_max)
+    X = np.full((n_max, len(hd.cols) - 1), np.nan)
+    codes = np.empty(n_max, np.int8)
+    linenos = np.empty(n_max, np.int64)
+    rows = csv.reader(lines[1:])
+    n, lineno = 0, 1
+    while True:
+        lineno += 1
+        try:
+            row = next(rows)
+        except StopIteration:
+            break
+        except csv.Error as exc:
+            raise InputError(f"row {lineno}: malformed CSV ({exc})", source=src) from None
+        parsed = _parse_row(row, lineno, hd, src)
+        if parsed is None:
+            continue
+        t[n], X[n], codes[n] = parsed
+        linenos[n] = lineno
+        n += 1
+    return _finish(src, hd, t[:n], X[:n], codes[:n], lambda i: int(linenos[i]), viewer)
+
+
+def _finish(src: str, hd: _Header, t, X, codes, line_of, viewer) -> GazeTrace:
+    """The checks across rows (both parsers): at least two samples, finite and strictly increasing
+    times, fixated points in front and within 10 km, forward gaze directions. ``line_of(i)``: the
+    line of sample ``i`` in the file."""
+    n = len(t)
+    if n < 2:
+        raise InputError("fewer than two samples", source=src)
+    fin = np.isfinite(t)
+    if not fin.all():
+        i = int(np.argmin(fin))
+        raise InputError(f"row {line_of(i)}: non-finite time {float(t[i])!r}", source=src, field="t_s")
+    bad = np.flatnonzero(np.diff(t) <= 0)
+    if bad.size:
+        i = int(bad[0]) + 1
+        raise InputError(f"row {line_of(i)}: times must increase strictly ({float(t[i])!r} after {float(t[i - 1])!r})",
+                         source=src, field="t_s")
+    if hd.layout == "fixation":
+        F = X
+        # rows without gaze are NaN: they compare False
+        behind = np.flatnonzero(F[:, 2] >= 0)
+        if behind.size:
+            raise InputError(f"row {line_of(int(behind[0]))}: the fixated point must lie in front of the viewer "
+                             "(fz_m < 0; the view direction is -z)", source=src, field="fz_m")
+        far = np.empty(0, np.int64)
+        if F.size and max(-float(np.fmin.reduce(F, axis=None)), float(np.fmax.reduce(F, axis=None))) > 5e3:
+            x, y, z = F[:, 0], F[:, 1], F[:, 2]  # (within 5 km per axis, a point lies within 10 km)
+            far = np.flatnonzero(np.sqrt(x * x + y * y + z * z) > 1e4)  # np.linalg.norm's sum, in its order
+        if far.size:
+            raise InputError(f"row {line_of(int(far[0]))}: fixated point farther than 10 km", source=src, field="fx_m")
+    else:
+        if viewer is None:
+            raise InputError("the eye-directions layout needs the user's eye model (--user)", source=src)
+        D = X.reshape(-1, 2, 3)
+        ok = _rows_finite(X)
+        norms = np.linalg.norm(np.where(ok[:, None, None], D, 1.0), axis=-1)
+        zero = np.flatnonzero(ok & np.any(norms < 1e-9, axis=1))
+        if zero.size:
+            raise InputError(f"row {line_of(int(zero[0]))}: a zero gaze direction", source=src, field="left_dx")
+        Dn = D / norms[..., None]
+        back = np.flatnonzero(ok & np.any(Dn[..., 2] >= 0, axis=1))
+        if back.size:
+            raise InputError(f"row {line_of(int(back[0]))}: a gaze direction must point forward (dz < 0)",
+                             source=src, field="left_dz")
+        F = np.full((n, 3), np.nan)
+        F[ok] = fixation_from_eye_directions(viewer, Dn[ok])
+    return GazeTrace(t, F, codes, source=src, layout=hd.layout)
+
+
+class _UseReference(Exception):
+    """The fast path cannot take (or word a refusal about) this file: the reference parser will."""
+
+
+def _check_utf8(buf, src: str) -> None:
+    import codecs
+
+    dec = codecs.getincrementaldecoder("utf-8")()
+    step = 1 << 24
+    try:
+        for a in range(0, buf.size, step):
+            dec.decode(buf.slice(a, min(step, buf.size - a)).to_pybytes())
+        dec.decode(b"", final=True)
+    except UnicodeDecodeError:
+        raise InputError("not a UTF-8 text file", source=src) from None
+
+
+def _lines_are_short(a: np.ndarray) -> bool:
+    """Whether every line of ``a`` (bytes as uint8) is shorter than MAX_LINE_CHARS bytes: each
+    aligned span of half that length holds a line break (a line covers no such span whole)."""
+    w = MAX_LINE_CHARS // 2
+    m = len(a) // w
+    if m == 0:
+        return True
+    spans = a[:m * w].reshape(m, w)
+    head = spans[:, :512]  # a trace's line break comes within its first few hundred bytes
+    found = ((head == 10) | (head == 13)).any(axis=1)
+    for k in np.flatnonzero(~found):
+        s = spans[k]
+        if not ((s == 10) | (s == 13)).any():
+            return False
+    return True
+
+
+class _Lines:
+    """Where the body's non-empty lines lie (computed only to word a refusal): the fast path's
+    sample ``i`` is the body's ``i``-th non-empty line (pyarrow skips empty ones)."""
+
+    def __init__(self, body, first_line: int, n_rows: int):
+        a = np.frombuffer(body, np.uint8)
+        nl = np.flatnonzero(a == 10)
+        starts = np.r_[0, nl + 1]
+        ends = np.r_[nl, len(a)]
+        cr = (ends > starts) & (a[np.maximum(ends - 1, 0)] == 13) if len(a) else np.zeros(len(ends), bool)
+        ends = ends - cr
+        keep = ends > starts
+        if int(keep.sum()) != n_rows:
+            raise _UseReference  # lone carriage returns: pyarrow's rows are not these lines
+        self.body, self.starts, self.ends = body, starts[keep], ends[keep]
+        self.lineno = np.flatnonzero(keep) + first_line
+
+    def line_of(self, i: int) -> int:
+        return int(self.lineno[i])
+
+    def text(self, i: int) -> str:
+        return self.body.slice(int(self.starts[i]), int(self.ends[i] - self.starts[i])).to_pybytes().decode("utf-8")
+
+
+def _read_fast(src: str, buf, viewer) -> GazeTrace:
+    """pyarrow's CSV reader with the column types fixed (float64, dictionary-encoded events), then
+    the reference's checks on whole arrays. Refusals are worded by the reference's row parser on
+    the offending line; files it does not take raise :class:`_UseReference`."""
+    import pyarrow as pa
+    import pyarrow.csv as pacsv
+
+    a = np.frombuffer(buf, np.uint8)
+    start = 3 if a[:3].tobytes() == _BOM else 0
+    if len(a) and a.max() >= 0x80:
+        _check_utf8(buf, src)
+    head = buf.slice(start, min(4 * MAX_LINE_CHARS + 8, len(a) - start)).to_pybytes().decode("utf-8", "ignore")
+    first = _LINE_BREAK.split(head, maxsplit=1)[0] if head else ""
+    if not first.strip():
+        raise _UseReference
+    brk = len(first)
+    if brk > MAX_LINE_CHARS or brk >= len(head):
+        raise _UseReference  # a long header, or a header without a body
+    hd = _parse_header(first, src)
+    end = start + len(first.encode("utf-8")) + (2 if head[brk:brk + 2] == "\r\n" else 1)
+    body = buf.slice(end)
+    if not _lines_are_short(a[end:]):
+        raise _UseReference
+    names = [f"c{k}" for k in range(len(hd.names))]
+    types = {names[i]: pa.float64() for i in hd.idx}
+    if hd.ev_idx is not None:
+        types[names[hd.ev_idx]] = pa.dictionary(pa.int32(), pa.string())
+    try:
+        tbl = pacsv.read_csv(
+            pa.BufferReader(body),
+            read_options=pacsv.ReadOptions(column_names=names, block_size=_BLOCK_BYTES),
+            convert_options=pacsv.ConvertOptions(column_types=types, include_columns=list(types), null_values=[""],
+                                                 strings_can_be_null=True, quoted_strings_can_be_null=True))
+    except pa.ArrowInvalid:  # a field that is not a number, a short row, ...: the reference words it
+        raise _UseReference from None
+    n = tbl.num_rows
+    t_col = tbl.column(names[hd.idx[0]])
+    if n < 2 or t_col.null_count:  # an empty time: a blank row (skipped) or a refusal
+        raise _UseReference
+    t = t_col.to_numpy()
+    coord_cols = [tbl.column(names[i]) for i in hd.idx[1:]]
+    X = np.empty((n, len(coord_cols)))
+    for j, c in enumerate(coord_cols):
+        X[:, j] = c.to_numpy()  # empty fields become NaN
+    bad = ~_rows_finite(X)  # for now: rows with an empty or a non-finite coordinate
+    if bad.any():
+        gap = None  # rows whose coordinates are all empty: no gaze
+        for c in coord_cols:
+            e = c.is_null().to_numpy() if c.null_count else np.zeros(n, bool)
+            gap = e if gap is None else gap & e
+        bad &= ~gap  # some coordinates empty, or one not finite
+    else:
+        gap = bad.copy()
+    if hd.ev_idx is None:
+        codes = np.where(gap, _CODE["dropout"], _CODE["fixation"]).astype(np.int8)
+    else:
+        ev = tbl.column(names[hd.ev_idx]).unify_dictionaries()
+        labels = ev.chunk(0).dictionary.to_pylist() if ev.num_chunks else []
+        lut = np.array([_CODE.get(s.strip(), _UNKNOWN_EVENT) if s.strip() else _EMPTY_EVENT for s in labels]
+                       + [_EMPTY_EVENT], np.int8)  # the last entry: an empty field
+        ind = pa.chunked_array([c.indices for c in ev.chunks], pa.int32()).fill_null(len(labels)).to_numpy()
+        codes = lut[ind]
+        if ev.null_count or lut[:-1].min(initial=0) < 0:  # empty or unknown labels occur
+            codes[(codes == _EMPTY_EVENT) & gap] = _CODE["dropout"]
+            bad |= codes < 0
+    lines = None
+
+    def line_of(i):
+        nonlocal lines
+        if lines is None:
+            lines = _Lines(body, 2, n)
+        return lines.line_of(i)
+
+    t_bad = ~np.isfinite(t)
+    if bad.any() or t_bad.any():
+        # in row order, as the reference: the first row its row parser refuses is the refusal; a
+        # non-finite time that parses ('nan') is left to the checks across rows
+        for i in np.flatnonzero(bad | t_bad).tolist():
+            line_of(i)
+            _parse_row(next(csv.reader([lines.text(i)])), lines.line_of(i), hd, src)
+            if bad[i]:
+                raise _UseReference  # the row parser took a row refused here: the reference decides
+    return _finish(src, hd, t, X, codes, line_of, viewer)
 
 
 def read_trace(path, *, viewer=None) -> GazeTrace:
@@ -330,100 +796,27 @@ def read_trace(path, *, viewer=None) -> GazeTrace:
 
     ``viewer`` (:class:`arcal.viewer.StereoViewer`, the user's eyes) is needed for the
     ``eye-directions`` layout, whose fixated point depends on the eye model.
+
+    Rows are numbered by their line in the file (the header is row 1). The file is memory-mapped
+    (it must not shrink while it is read) and parsed by pyarrow with fixed column types; files
+    that reader does not take (a field that is not a number, a short row, an empty time, ...) go
+    through a row-by-row parser (Python's csv), which also words every refusal about a single row.
     """
+    import pyarrow as pa
+
     p = _open_trace(path)
+    src = str(p)
+    buf = pa.py_buffer(_map_trace(p))
     try:
-        text = p.read_text(encoding="utf-8-sig")
+        return _read_fast(src, buf, viewer)
+    except _UseReference:
+        pass
+    try:
+        text = buf.to_pybytes().decode("utf-8-sig")
     except UnicodeDecodeError:
-        raise InputError("not a UTF-8 text file", source=str(p)) from None
-    lines = text.splitlines()
-    if not lines or not lines[0].strip():
-        raise InputError("empty file; expected a header " + ",".join(LAYOUTS["fixation"]) + ",event", source=str(p))
-    rows = csv.reader(lines)
-    header = [h.strip() for h in next(rows)]
-    layout = None
-    for name, cols in LAYOUTS.items():
-        if all(c in header for c in cols):
-            layout = name
-            break
-    if layout is None:
-        raise InputError(f"header {','.join(header)!r} is neither layout: "
-                         + " or ".join(",".join(c) for c in LAYOUTS.values()), source=str(p), field="header")
-    cols = LAYOUTS[layout]
-    idx = [header.index(c) for c in cols]
-    ev_idx = header.index("event") if "event" in header else None
-    n_num = len(cols)
-    data = np.full((len(lines) - 1, n_num), np.nan)
-    events = []
-    nrow = 0
-    for lineno, row in enumerate(rows, start=2):
-        if not row or all(not c.strip() for c in row):
-            continue
-        if len(row) < len(header):
-            raise InputError(f"row {lineno}: {len(row)} fields, the header has {len(header)}", source=str(p))
-        ts = row[idx[0]].strip()
-        try:
-            data[nrow, 0] = float(ts)
-        except ValueError:
-            raise InputError(f"row {lineno}: not a number: {ts!r}", source=str(p), field="t_s") from None
-        vals = [row[i].strip() for i in idx[1:]]
-        if any(vals):
-            for k, v in enumerate(vals):
-                try:
-                    data[nrow, 1 + k] = float(v)
-                except ValueError:
-                    raise InputError(f"row {lineno}: not a number: {v!r} (leave all coordinates empty for a blink "
-                                     "or dropout)", source=str(p), field=cols[1 + k]) from None
-                if not math.isfinite(data[nrow, 1 + k]):
-                    raise InputError(f"row {lineno}: not finite: {v!r}", source=str(p), field=cols[1 + k])
-        ev = row[ev_idx].strip() if ev_idx is not None else ""
-        if ev and ev not in _KNOWN_EVENTS:
-            raise InputError(f"row {lineno}: unknown event {ev!r} (known: {', '.join(_KNOWN_EVENTS)})",
-                             source=str(p), field="event")
-        if not ev:
-            ev = "dropout" if not any(vals) else "fixation" if ev_idx is None else ""
-            if not ev:
-                raise InputError(f"row {lineno}: empty event", source=str(p), field="event")
-        events.append(_CODE[ev])
-        nrow += 1
-    data = data[:nrow]
-    if nrow < 2:
-        raise InputError("fewer than two samples", source=str(p))
-    t = data[:, 0]
-    if not np.all(np.isfinite(t)):
-        raise InputError("non-finite time", source=str(p), field="t_s")
-    bad = np.nonzero(np.diff(t) <= 0)[0]
-    if bad.size:
-        raise InputError(f"row {bad[0] + 3}: times must increase strictly ({t[bad[0] + 1]!r} after {t[bad[0]]!r})",
-                         source=str(p), field="t_s")
-    events = np.array(events, np.int8)
-    if layout == "fixation":
-        F = data[:, 1:4]
-        ok = np.all(np.isfinite(F), axis=1)
-        behind = np.nonzero(ok & (F[:, 2] >= 0))[0]
-        if behind.size:
-            raise InputError(f"row {behind[0] + 2}: the fixated point must lie in front of the viewer (fz_m < 0; "
-                             "the view direction is -z)", source=str(p), field="fz_m")
-        far = np.nonzero(ok & (np.linalg.norm(np.where(ok[:, None], F, 0.0), axis=1) > 1e4))[0]
-        if far.size:
-            raise InputError(f"row {far[0] + 2}: fixated point farther than 10 km", source=str(p), field="fx_m")
-    else:
-        if viewer is None:
-            raise InputError("the eye-directions layout needs the user's eye model (--user)", source=str(p))
-        D = data[:, 1:7].reshape(-1, 2, 3)
-        ok = np.all(np.isfinite(D.reshape(-1, 6)), axis=1)
-        norms = np.linalg.norm(np.where(ok[:, None, None], D, 1.0), axis=-1)
-        zero = np.nonzero(ok & np.any(norms < 1e-9, axis=1))[0]
-        if zero.size:
-            raise InputError(f"row {zero[0] + 2}: a zero gaze direction", source=str(p), field="left_dx")
-        Dn = D / norms[..., None]
-        back = np.nonzero(ok & np.any(Dn[..., 2] >= 0, axis=1))[0]
-        if back.size:
-            raise InputError(f"row {back[0] + 2}: a gaze direction must point forward (dz < 0)", source=str(p),
-                             field="left_dz")
-        F = np.full((nrow, 3), np.nan)
-        F[ok] = fixation_from_eye_directions(viewer, Dn[ok])
-    return GazeTrace(t, F, events, source=str(p), layout=layout)
+        raise InputError("not a UTF-8 text file", source=src) from None
+    del buf
+    return _read_reference(src, text, viewer)
 
 
 def fixation_from_eye_directions(viewer, directions, *, max_distance_m: float = 100.0) -> np.ndarray:
