@@ -95,7 +95,7 @@ def test_quality_section_from_what_the_calibration_computed(demo, tmp_path):
     demo hands its helper) against the same section made from the files alone: the display's
     per-corner residuals identical, SPAAM's residuals the same to 1e-5 px, its leave-one-out errors
     calibration.json's own; fits of another model or of other alignments are not taken."""
-    from arcal.pipeline.demo import measure_and_fit, quality_known
+    from arcal.pipeline.demo import quality_known, run_station
     from arcal.pipeline.report import calibration_quality
     from calibration.camera import load_cameramodel
     from calibration.capture import load_capture
@@ -105,9 +105,10 @@ def test_quality_section_from_what_the_calibration_computed(demo, tmp_path):
     shutil.copytree(demo / "capture", d / "capture")
     shutil.copy(demo / "station.cameramodel", d / "station.cameramodel")
     cap = load_capture(d / "capture")
-    meas, cal, fits, _ = measure_and_fit(cap, load_cameramodel(d / "station.cameramodel"), d,
-                                         camera_path=d / "station.cameramodel", quiet=True)
-    known = quality_known(meas, fits)
+    disp, eyes, cal = run_station(cap, load_cameramodel(d / "station.cameramodel"), d,
+                                  camera_path=d / "station.cameramodel", quiet=True)
+    meas = disp.measurement
+    known = quality_known(meas, eyes.fits)
     files, given = calibration_quality(d, {}), calibration_quality(d, {}, known)
     for e in ("left", "right"):
         assert files["display"]["residuals"][e] == given["display"]["residuals"][e]

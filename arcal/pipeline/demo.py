@@ -21,7 +21,7 @@ from arcal.pipeline.report import write_report
 from arcal.progress import progress, progress_done
 from arcal.profiles import HeadsetProfile, UserProfile, load_station
 
-__all__ = ["run_demo", "run_score", "calibrate_station_camera", "run_station", "measure_and_fit", "quality_known", "DEFAULT_DEPTHS_M",
+__all__ = ["run_demo", "run_score", "calibrate_station_camera", "run_station", "quality_known", "DEFAULT_DEPTHS_M",
            "DEFAULT_MODES"]
 
 DEFAULT_DEPTHS_M = (0.5, 1.0, 1.5, 2.0)
@@ -270,16 +270,6 @@ def run_station(cap, camera_model, folder: Path, *, camera_path, timings: dict |
     write_calibration(folder / "calibration.json", cal)
     timings["spaam"] = time.perf_counter() - t0
     return disp, eyes, cal
-
-
-def measure_and_fit(cap, camera_model, folder: Path, *, camera_path, timings: dict | None = None,
-                    quiet: bool = False, display_detections=None):
-    """:func:`run_station`, returned as ``(display measurement, calibration record, fits, eyes)``:
-    :func:`calibration.display.measure_display`'s result, the calibration file's content, eye ->
-    SpaamFit and eye -> that eye's record in the file."""
-    disp, eyes, cal = run_station(cap, camera_model, folder, camera_path=camera_path, timings=timings, quiet=quiet,
-                                  display_detections=display_detections)
-    return disp.measurement, cal, eyes.fits, cal["eyes"]
 
 
 def run_demo(out, *, headset: HeadsetProfile, user: UserProfile, station: str = "default", seed: int = 0,

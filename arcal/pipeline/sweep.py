@@ -4,9 +4,10 @@ Data flow, per sweep: the station camera is calibrated once (a simulated intrins
 mrcal, :func:`arcal.pipeline.demo.calibrate_station_camera`), as a station does. Then one task per
 (unit, user): draw the unit from the headset's ``[tolerance]`` section and the user from the
 population (:mod:`arcal.population`), simulate the station's display views and the user's SPAAM
-alignments (:func:`simulation.station.simulate_station`, no intrinsics images), measure the display and
-fit SPAAM (:func:`arcal.pipeline.demo.measure_and_fit`), build every mode's renderer and score it at
-every depth (:func:`arcal.pipeline.evaluate.evaluate`, analytic or rendered). Each finished task's
+alignments (:func:`simulation.station.simulate_station`, no intrinsics images), measure the display
+and fit SPAAM (:func:`arcal.pipeline.demo.run_station`: the stages of :mod:`calibration.station`),
+build every mode's renderer and score it at every depth (:func:`arcal.pipeline.evaluate.evaluate`,
+analytic or rendered). Each finished task's
 rows are written atomically to ``DIR/tasks/`` (so ``--resume`` loses none); the results table
 ``DIR/results.parquet`` is their concatenation in (unit, user) order.
 
