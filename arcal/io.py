@@ -1,20 +1,20 @@
 """Safe file input and output.
 
-Input: :func:`read_input_bytes` (and :func:`read_input_text` on it) is the one reader of every text,
-JSON and CSV file: only a regular file is read (a device, a FIFO or a socket is refused, and the
-file is opened non-blocking, so a FIFO swapped in cannot hang it), and its size is bounded while it
-is read, never trusted from ``st_size`` (``/proc`` files report 0). CSV lines, fields and rows are
+Input: every text, JSON and CSV file is opened by :func:`open_input` and read by
+:func:`read_input_bytes` (:func:`read_input_text`): only a regular file (a device, a FIFO or a socket
+is refused; opened non-blocking, so a FIFO swapped in cannot hang it), its size bounded while it is
+read, never trusted from ``st_size`` (``/proc`` files report 0). CSV lines, fields and rows are
 bounded (:func:`csv_lines`, :func:`csv_rows`).
 
 Output: atomic writes. A file is written as ``.NAME.partial-PID`` beside the target, fsynced and
-renamed into place (``os.replace``); a folder is built as ``.NAME.partial-PID`` beside the target
-and renamed into place (an existing one is first renamed aside to ``.NAME.old-PID`` and removed
-after), so a killed or interrupted command leaves the old output as it was. Only a regular file, or
-a folder arcal wrote (it holds :data:`OUTPUT_MARKER`), may be replaced, and only with ``force``; a
-device, a symlink, ``.``, ``..`` and the empty path are refused. Every writer holds an exclusive
-lock (:mod:`filelock`, ``.NAME.lock`` beside the target, removed when the write is done), so a
-concurrent writer is refused; under it, what killed runs left in that folder is removed first (an
-old output a kill left set aside, with no output in its place, is put back).
+renamed into place (``os.replace``); a folder is built as ``.NAME.partial-PID`` and renamed into
+place (an existing one first renamed aside to ``.NAME.old-PID``, removed after), so a killed or
+interrupted command leaves the old output as it was. Only a regular file, or a folder arcal wrote
+(it holds :data:`OUTPUT_MARKER`), is replaced, and only with ``force``; a device, a symlink, ``.``,
+``..`` and the empty path are refused. Every writer holds an exclusive lock (:mod:`filelock`,
+``.NAME.lock`` beside the target, removed when done), so a concurrent writer is refused; under it,
+what killed runs left in that folder is removed first (an old output a kill left set aside, with
+nothing in its place, is put back).
 """
 
 from __future__ import annotations
@@ -29,7 +29,7 @@ from pathlib import Path
 from arcal.errors import InputError, raise_if_signalled
 from arcal.limits import MAX_CSV_FIELD_BYTES, MAX_CSV_ROWS, MAX_INPUT_BYTES
 
-__all__ = ["require_input_file", "read_input_bytes", "read_input_text", "csv_lines", "csv_rows",
+__all__ = ["require_input_file", "open_input", "read_input_bytes", "read_input_text", "csv_lines", "csv_rows",
            "atomic_write_bytes", "atomic_write_text", "atomic_write_json", "atomic_output_dir", "check_can_write",
            "final_path", "current_path", "to_jsonable", "OUTPUT_MARKER"]
 
@@ -79,21 +79,36 @@ def require_input_file(path, *, field: str | None = None, max_bytes: int = MAX_I
     return p
 
 
-def read_input_bytes(path, *, field: str | None = None, max_bytes: int = MAX_INPUT_BYTES) -> bytes:
-    """The bytes of a regular file, reading at most ``max_bytes`` + 1 (a longer file is refused,
-    whatever its ``st_size``). Opened non-blocking and checked again on the open descriptor."""
+def open_input(path, *, field: str | None = None, max_bytes: int = MAX_INPUT_BYTES):
+    """A regular file of at most ``max_bytes``, open for reading (binary): the one opening of every
+    input file. Non-blocking (a FIFO swapped in after the check cannot hang the open) and checked
+    again on the open descriptor. :func:`read_input_bytes` reads it bounded; a reader that memory-maps
+    a large file maps this descriptor (its size checked here)."""
     p = require_input_file(path, field=field, max_bytes=max_bytes)
     try:
-        with open(os.open(p, os.O_RDONLY | os.O_NONBLOCK | os.O_CLOEXEC), "rb") as f:
-            if not stat.S_ISREG(mode := os.fstat(f.fileno()).st_mode):
-                raise InputError(f"is {_kind(mode)}, not a regular file", source=str(p), field=field)
-            data = f.read(max_bytes + 1)
+        f = open(os.open(p, os.O_RDONLY | os.O_NONBLOCK | os.O_CLOEXEC), "rb")
     except PermissionError:
         raise InputError("permission denied", source=str(p), field=field) from None
     except OSError as exc:
         raise InputError(f"cannot read: {exc.strerror}", source=str(p), field=field) from None
+    st = os.fstat(f.fileno())
+    if not stat.S_ISREG(st.st_mode) or st.st_size > max_bytes:
+        f.close()
+        raise InputError(f"is {_kind(st.st_mode)}, not a regular file" if not stat.S_ISREG(st.st_mode)
+                         else f"file larger than {_mib(max_bytes)}", source=str(p), field=field)
+    return f
+
+
+def read_input_bytes(path, *, field: str | None = None, max_bytes: int = MAX_INPUT_BYTES) -> bytes:
+    """The bytes of a regular file (:func:`open_input`), reading at most ``max_bytes`` + 1: a longer
+    file is refused whatever its ``st_size`` says (``/proc`` files say 0)."""
+    with open_input(path, field=field, max_bytes=max_bytes) as f:
+        try:
+            data = f.read(max_bytes + 1)
+        except OSError as exc:
+            raise InputError(f"cannot read: {exc.strerror}", source=os.fspath(path), field=field) from None
     if len(data) > max_bytes:
-        raise InputError(f"file larger than {_mib(max_bytes)}", source=str(p), field=field)
+        raise InputError(f"file larger than {_mib(max_bytes)}", source=os.fspath(path), field=field)
     return data
 
 
@@ -259,7 +274,7 @@ def _lock(p: Path, flag: str | None):
         raise InputError("another arcal process is writing it now; wait for it to finish or choose another output",
                          source=str(p), field=flag) from None
     except OSError as exc:
-        raise InputError(f"cannot write: {exc.strerror}", source=str(p), field=flag) from None
+        raise _cannot_write(p, flag, exc) from None
     return lock
 
 
@@ -321,8 +336,23 @@ def _fsync_dir(d: Path) -> None:
             os.close(fd)
 
 
-def _partial(p: Path) -> Path:
-    return p.with_name(f".{p.name}.partial-{os.getpid()}")
+@contextlib.contextmanager
+def _locked(p: Path, check, flag: str):
+    """Output ``p``'s lock held while the block runs, what killed runs left removed and ``check()``
+    passed again under it; yields the temporary's name, removed at the end unless renamed into place."""
+    lock = _lock(p, flag)
+    tmp = p.with_name(f".{p.name}.partial-{os.getpid()}")
+    try:
+        _clean_leftovers(p)
+        check()
+        yield tmp
+    finally:
+        _remove(tmp)
+        _unlock(lock)
+
+
+def _cannot_write(p: Path, flag: str, exc: OSError) -> InputError:
+    return InputError(f"cannot write: {exc.strerror}", source=str(p), field=flag)
 
 
 # -- output: writers ----------------------------------------------------------------------------------
@@ -332,25 +362,18 @@ def atomic_write_bytes(path, data: bytes, *, force: bool = False, flag: str = "-
     """Write ``data`` to ``path`` atomically: a hidden temporary beside it, fsync, ``os.replace``.
     An existing regular file is replaced only with ``force``; a concurrent writer is refused."""
     p = check_can_write(path, force=force, flag=flag)
-    lock = _lock(p, flag)
-    tmp = _partial(p)
-    try:
-        _clean_leftovers(p)
-        _check_file_target(p, force, flag)  # again, under the lock
-        # created as open() would (mode 0666 less the umask), not tempfile's private 0600
-        with open(os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_CLOEXEC, 0o666), "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        raise_if_signalled()  # an interrupted command publishes nothing (its temporary is removed)
-        os.replace(tmp, p)
-        _fsync_dir(p.parent)
-    except OSError as exc:
-        raise InputError(f"cannot write: {exc.strerror}", source=str(p), field=flag) from None
-    finally:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)  # (gone once replaced)
-        _unlock(lock)
+    with _locked(p, lambda: _check_file_target(p, force, flag), flag) as tmp:
+        try:
+            # created as open() would (mode 0666 less the umask), not tempfile's private 0600
+            with open(os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_CLOEXEC, 0o666), "wb") as f:
+                f.write(data)
+                f.flush()
+                os.fsync(f.fileno())
+            raise_if_signalled()  # an interrupted command publishes nothing (its temporary is removed)
+            os.replace(tmp, p)
+            _fsync_dir(p.parent)
+        except OSError as exc:
+            raise _cannot_write(p, flag, exc) from None
     return p
 
 
@@ -372,16 +395,12 @@ def atomic_output_dir(path, *, force: bool = False, flag: str = "--out"):
     p = _out_path(path, flag)
     _check_dir_target(p, force, flag)
     _parent_dir(p, flag)
-    lock = _lock(p, flag)
-    tmp = _partial(p)
-    try:
+    with _locked(p, lambda: _check_dir_target(p, force, flag), flag) as tmp:
         try:
-            _clean_leftovers(p)
-            _check_dir_target(p, force, flag)  # again, under the lock
             os.mkdir(tmp, 0o777)  # the umask applies, as to any new folder
             (tmp / OUTPUT_MARKER).write_text('{"arcal": "output"}\n')
         except OSError as exc:
-            raise InputError(f"cannot write: {exc.strerror}", source=str(p), field=flag) from None
+            raise _cannot_write(p, flag, exc) from None
         yield tmp
         raise_if_signalled()  # an interrupted command publishes nothing (the temporary is removed)
         try:
@@ -400,10 +419,7 @@ def atomic_output_dir(path, *, force: bool = False, flag: str = "--out"):
                 _remove(old)
             _fsync_dir(p.parent)
         except OSError as exc:
-            raise InputError(f"cannot write: {exc.strerror}", source=str(p), field=flag) from None
-    finally:
-        _remove(tmp)  # (gone once renamed into place)
-        _unlock(lock)
+            raise _cannot_write(p, flag, exc) from None
 
 
 # -- recorded paths ---------------------------------------------------------------------------------

@@ -274,6 +274,24 @@ def test_reads_are_bounded_whatever_st_size_says():
         read_input_bytes(p, max_bytes=100)
 
 
+def test_the_opening_a_memory_map_uses_is_the_checked_one(tmp_path):
+    """arcal.io.open_input: a regular file within the bound, open for reading (or mapping); a FIFO
+    refused without waiting for a writer, a file over the bound refused before it is read."""
+    import mmap
+
+    from arcal.io import open_input
+
+    p = tmp_path / "t.csv"
+    p.write_bytes(b"t_s\n0\n")
+    with open_input(p) as f, mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as mm:
+        assert mm[:] == b"t_s\n0\n"
+    with pytest.raises(InputError, match="larger than 4 bytes"):
+        open_input(p, max_bytes=4)
+    os.mkfifo(tmp_path / "fifo")
+    with pytest.raises(InputError, match="not a regular file"):
+        open_input(tmp_path / "fifo")
+
+
 # -- recorded paths are the final ones ----------------------------------------------------------------------
 
 
