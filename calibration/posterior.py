@@ -117,7 +117,7 @@ def eye_posterior(centers_m, covs_m2, *, cross_cov_m2=None, jacobians=None, nois
     out); ``ipd_mm``/``ipd_sd_mm``: SPAAM's IPD and its sd (None: no IPD). ``device``: what the
     headset reported (:func:`calibration.capture.capture_device`: its IPD setting and stated
     accuracy), the IPD prior where it has both."""
-    from calibration.station import EyePosterior, EyePosteriorEye, _frozen_map
+    from calibration.station import EyePosterior, EyePosteriorEye, frozen_map
 
     Cm, Sm = [], np.zeros((6, 6))
     for i, (C, S) in enumerate(zip(centers_m, covs_m2)):
@@ -191,8 +191,8 @@ def eye_posterior(centers_m, covs_m2, *, cross_cov_m2=None, jacobians=None, nois
                          "the device's IPD setting" + ("" if ipd_sd_m is not None else " with the population's sd")),
             "nc_mean_mm": ADULTS.nc_mean_m * 1e3, "seating_sd_mm": [x * 1e3 for x in seating_sd_m],
             "source": "calibration.posterior"}
-    return EyePosterior(_frozen_map(eyes), S_post[:3, 3:], joint_jac, joint_noise, post_ipd, post_ipd_sd,
-                        ipd_mm, ipd_sd_mm if ipd_mm is not None else None, _frozen_map(used), warning)
+    return EyePosterior(frozen_map(eyes), S_post[:3, 3:], joint_jac, joint_noise, post_ipd, post_ipd_sd,
+                        ipd_mm, ipd_sd_mm if ipd_mm is not None else None, frozen_map(used), warning)
 
 
 def with_eye_prior(cal, *, device: dict | None = None, seating_sd_m=SEATING_SD_M):

@@ -30,7 +30,7 @@ from arcal.errors import ArcalValueError, DegenerateError, InputError
 
 __all__ = ["FrozenMap", "CameraResult", "DisplayResult", "EyeResult", "EyeUncertainty", "TotalUncertainty", "EyePosteriorEye",
            "EyePosterior", "EyeCalibration", "camera_stage", "display_stage", "display_from_file", "eye_stage",
-           "read_eye_calibration"]
+           "read_eye_calibration", "frozen_map"]
 
 
 def _jsonable(obj):
@@ -70,7 +70,8 @@ class FrozenMap(Mapping):
         object.__setattr__(self, "_d", d)
 
 
-def _frozen_map(d) -> Mapping | None:
+def frozen_map(d) -> Mapping | None:
+    """``d`` as a read-only :class:`FrozenMap` (None stays None): the results' nested records."""
     return None if d is None else FrozenMap(d)
 
 
@@ -182,9 +183,9 @@ def display_stage(cap, camera_model, *, progress=None, detections=None, path=Non
 
     meas = measure_display(cap, camera_model, progress=progress, detections=detections)
     fits = {"left": meas.left, "right": meas.right}
-    return DisplayResult(meas.display, _frozen_map({e: meas.display.screen(e) for e in EYES}), _frozen_map(fits),
+    return DisplayResult(meas.display, frozen_map({e: meas.display.screen(e) for e in EYES}), frozen_map(fits),
                          meas.cross_covariance if meas.intrinsics_cov is not None else None,
-                         _frozen_map({"kind": "display.json", "path": str(path)}) if path is not None else None, meas)
+                         frozen_map({"kind": "display.json", "path": str(path)}) if path is not None else None, meas)
 
 
 def display_from_file(path, *, display=None) -> DisplayResult:
@@ -197,13 +198,13 @@ def display_from_file(path, *, display=None) -> DisplayResult:
     display = load_display(path) if display is None else display
     screens = {e: display.screen(e) for e in EYES}
     sfits, cross = screen_fits_from_display_record(read_json(path, kind="display", field="--display"), screens)
-    return DisplayResult(display, _frozen_map(screens), _frozen_map(sfits), cross,
-                         _frozen_map({"kind": "display.json", "path": str(path)}))
+    return DisplayResult(display, frozen_map(screens), frozen_map(sfits), cross,
+                         frozen_map({"kind": "display.json", "path": str(path)}))
 
 
 def display_from_screens(screens: dict, source: dict) -> DisplayResult:
     """Per-eye screens without a measured display (a reference session's full DLT)."""
-    return DisplayResult(None, _frozen_map(screens), None, None, _frozen_map(source))
+    return DisplayResult(None, frozen_map(screens), None, None, frozen_map(source))
 
 
 # -- eyes -----------------------------------------------------------------------------------------
@@ -436,8 +437,8 @@ class EyeCalibration(_FileEqual):
             r = src_eyes[e]
             fit_rec = {k: v for k, v in r.items() if k not in _EYE_KEYS}
             measured = r.get("rotation_center_measured_m") if post_on else r.get("rotation_center_m")
-            eyes[e] = EyeResult(_frozen_map(fit_rec), A(measured), _frozen_map(r.get("models")),
-                                _frozen_map(r.get("screen")), r.get("ubitrack_rms_px"))
+            eyes[e] = EyeResult(frozen_map(fit_rec), A(measured), frozen_map(r.get("models")),
+                                frozen_map(r.get("screen")), r.get("ubitrack_rms_px"))
             if unc_on and "rotation_center_noise_cov_m2" in r:
                 ueyes[e] = EyeUncertainty(None if post_on else A(r["rotation_center_sd_m"]),
                                           None if post_on else A(r["rotation_center_cov_m2"]),
@@ -453,28 +454,28 @@ class EyeCalibration(_FileEqual):
         unc = None
         if unc_on:
             dc = d.get("display_covariance")
-            unc = TotalUncertainty(_frozen_map(ueyes),
+            unc = TotalUncertainty(frozen_map(ueyes),
                                    d.get("ipd_measured_sd_mm") if post_on and "ipd_measured_mm" in d else d.get("ipd_sd_mm"),
                                    d["ipd_display_sd_mm"],
                                    None if post_on else A(d.get("rotation_center_cross_cov_m2")),
-                                   None if dc is None else _frozen_map({k: A(v) for k, v in dc.items()}),
+                                   None if dc is None else frozen_map({k: A(v) for k, v in dc.items()}),
                                    A(d.get("display_cross_covariance")))
         post = None
         if post_on:
             w = [x for x in d.get("warnings", []) if str(x).startswith("SPAAM's centres of rotation are ")]
             has_ipd = "ipd_measured_mm" in d
-            post = EyePosterior(_frozen_map(peyes), A(d["rotation_center_cross_cov_m2"]),
+            post = EyePosterior(frozen_map(peyes), A(d["rotation_center_cross_cov_m2"]),
                                 A(d.get("rotation_center_joint_jacobian")), A(d.get("rotation_center_joint_noise_cov_m2")),
                                 d["ipd_mm"] if has_ipd else None, d.get("ipd_sd_mm") if has_ipd else None,
-                                d.get("ipd_measured_mm"), d.get("ipd_measured_sd_mm"), _frozen_map(d["eye_prior"]),
+                                d.get("ipd_measured_mm"), d.get("ipd_measured_sd_mm"), frozen_map(d["eye_prior"]),
                                 w[-1] if w else None)
         warns = list(d.get("warnings", []))
         if post is not None and post.warning is not None:
             warns.remove(post.warning)
         extra = {k: v for k, v in d.items() if k not in _OWN_KEYS and k not in _CALFILE_KEYS}
-        return cls(_frozen_map(eyes), tuple(warns), _frozen_map(d.get("alignments_input")),
-                   _frozen_map(d.get("display_source")), _frozen_map(d.get("profiles")), _frozen_map(d.get("reasons")),
-                   ipd_spaam, unc, post, _frozen_map(extra) if extra else None)
+        return cls(frozen_map(eyes), tuple(warns), frozen_map(d.get("alignments_input")),
+                   frozen_map(d.get("display_source")), frozen_map(d.get("profiles")), frozen_map(d.get("reasons")),
+                   ipd_spaam, unc, post, frozen_map(extra) if extra else None)
 
 
 #: calibration.json's keys that :func:`arcal.calfile.calibration_record` adds
@@ -550,9 +551,9 @@ def eye_stage(sessions: dict, display: DisplayResult | None, *, eye_model, model
         ub = None
         if len(sessions) == 1 and ubitrack:
             ub = reprojection_rms_px(next(iter(ubitrack.values())), al.q_px, al.X_m)
-        eyes[eye] = EyeResult(_frozen_map(fit.as_dict()), rotation_center_estimate(fit, eye_model, eye),
-                              _frozen_map(models),
-                              _frozen_map(_screen_dict(screen)) if screen is not None and kind == "reference-session"
+        eyes[eye] = EyeResult(frozen_map(fit.as_dict()), rotation_center_estimate(fit, eye_model, eye),
+                              frozen_map(models),
+                              frozen_map(_screen_dict(screen)) if screen is not None and kind == "reference-session"
                               else None, ub, fit)
         warnings += [f"{eye}: {w}" for w in fit.warnings]
     ai = dict(alignments_input or {})
@@ -560,9 +561,9 @@ def eye_stage(sessions: dict, display: DisplayResult | None, *, eye_model, model
           "flip_height_px": ai.get("flip_height_px") if ai.get("rows_up") else None,
           "sessions": list(sessions), "select": select if model == "auto" else None}
     fits = {e: r.fit for e, r in eyes.items()}
-    cal = EyeCalibration(_frozen_map(eyes), tuple(warnings), _frozen_map(ai),
-                         None if display is None or display.source is None else _frozen_map(display.source),
-                         _frozen_map(profiles) if profiles else None, _frozen_map(reasons) if reasons else None,
+    cal = EyeCalibration(frozen_map(eyes), tuple(warnings), frozen_map(ai),
+                         None if display is None or display.source is None else frozen_map(display.source),
+                         frozen_map(profiles) if profiles else None, frozen_map(reasons) if reasons else None,
                          ipd_from_fits(fits, eye_model) * 1e3 if "left" in fits and "right" in fits else None)
     if cal.ipd_mm is None:
         return cal

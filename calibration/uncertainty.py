@@ -123,7 +123,7 @@ def total_uncertainty(sets: dict, fits: dict, screen_fits: dict | None, eye_mode
                       cross_covariance=None):
     """:func:`total_spaam_uncertainty` as a :class:`calibration.station.TotalUncertainty`, with the
     display's covariances where ``screen_fits`` has them."""
-    from calibration.station import EyeUncertainty, TotalUncertainty, _frozen_map
+    from calibration.station import EyeUncertainty, TotalUncertainty, frozen_map
 
     unc = total_spaam_uncertainty(sets, fits, screen_fits, eye_model, cross_covariance=cross_covariance)
     eyes = {e: EyeUncertainty(unc["eyes"][e]["rotation_center_sd_m"], unc["eyes"][e]["rotation_center_cov_m2"],
@@ -132,10 +132,10 @@ def total_uncertainty(sets: dict, fits: dict, screen_fits: dict | None, eye_mode
             for e in EYES}
     disp_cov = disp_cross = None
     if screen_fits:
-        disp_cov = _frozen_map({e: screen_fits[e].covariance for e in EYES})
+        disp_cov = frozen_map({e: screen_fits[e].covariance for e in EYES})
         if cross_covariance is not None:
             disp_cross = np.asarray(cross_covariance, float)
-    return TotalUncertainty(_frozen_map(eyes), unc["ipd_sd_mm"], unc["ipd_display_term_mm"],
+    return TotalUncertainty(frozen_map(eyes), unc["ipd_sd_mm"], unc["ipd_display_term_mm"],
                             unc["rotation_center_cross_cov_m2"], disp_cov, disp_cross, unc["display_propagated"])
 
 

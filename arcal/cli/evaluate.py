@@ -203,7 +203,8 @@ def _held_out(args):
 
 
 def _cross(args):
-    from arcal.cli.calibrate import _eye_model, load_spaam_inputs
+    from arcal.cli.calibrate import load_spaam_inputs
+    from arcal.cli.common import eye_model_from_flags
     from calibration.evaluate import cross_session, cross_session_selected
 
     if args.data:
@@ -212,7 +213,7 @@ def _cross(args):
         raise InputError("say which model to train: --model full, eye, gc-eye, gc-eye-nc or auto", field="--model")
     if len(args.cross) < 2:
         raise InputError("needs at least two sessions", field="--cross")
-    model = _eye_model(args)
+    model = eye_model_from_flags(args.nc, args.alpha)
     inp = load_spaam_inputs(args, args.cross)
     from calibration.spaam import spaam_model
 
