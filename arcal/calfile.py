@@ -29,7 +29,7 @@ import numpy as np
 from arcal import limits
 from arcal.display import Display, VirtualScreen
 from arcal.errors import ArcalValueError, ArcalWarning, InputError
-from arcal.io import atomic_write_json, current_path, final_path, read_input_text, require_input_file
+from arcal.io import atomic_write_json, current_path, final_path, open_input, read_input_text, require_input_file
 
 __all__ = ["sha256_file", "tool_version", "provenance", "load_display", "display_to_dict", "load_calibration",
            "read_calibration_result", "read_json",
@@ -73,9 +73,8 @@ def sha256_file(path) -> str:
 def _sha256(p: Path) -> str:
     import hashlib
 
-    require_input_file(p, max_bytes=1 << 40)  # a regular file: never a FIFO that blocks
     h = hashlib.sha256()
-    with open(p, "rb") as f:
+    with open_input(p, max_bytes=1 << 40) as f:  # a regular file, checked as opened: never a FIFO that blocks
         for chunk in iter(lambda: f.read(1 << 20), b""):
             h.update(chunk)
     return h.hexdigest()
