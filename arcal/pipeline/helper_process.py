@@ -3,12 +3,13 @@ station camera calibrated and its report's calibration-quality plots made there 
 and scores (the machine's second core).
 
 A :class:`concurrent.futures.ProcessPoolExecutor` of one worker, a fresh interpreter (``spawn``:
-not a fork of this process and its threads; ``forkserver`` made the first ``submit`` wait for its
-server to start, 0.1-0.2 s, where ``spawn`` returns at once). Calls run in submission order. A call that fails there, or
-whose worker has died (:class:`~concurrent.futures.process.BrokenProcessPool`), raises
-:class:`HelperGone` from its ``result()``, and the caller does the work itself. As for any
-:mod:`multiprocessing` start but ``fork``, the worker imports the caller's main script: a script
-that runs the demo keeps its work under ``if __name__ == "__main__":``.
+not a fork of this process and its threads; ``forkserver``'s first ``submit`` would wait for its
+server to start, on the demo's critical path, where ``spawn`` returns at once). Calls run in
+submission order. A call that fails there, or whose worker has died
+(:class:`~concurrent.futures.process.BrokenProcessPool`), raises :class:`HelperGone` from its
+``result()``, and the caller does the work itself. As for any :mod:`multiprocessing` start but
+``fork``, the worker imports the caller's main script: a script that runs the demo keeps its work
+under ``if __name__ == "__main__":``.
 """
 
 from __future__ import annotations
