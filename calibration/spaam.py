@@ -94,7 +94,7 @@ class SpaamModel:
 
 
 #: Every SPAAM model, from the one that needs least (no display) to the most parameters given the
-#: display; ``fit_auto``, the CLI's ``--model`` and :mod:`calibration.evaluate` read this. The full
+#: display; ``fit_auto``, the CLI's ``--model`` and :mod:`calibration.spaam_validation` read this. The full
 #: model's 7 alignments: 6 would leave its 11 parameters 1 degree of freedom, residuals near zero and
 #: an sd from one number (Itoh session 1's first 6: the eye 35 cm from the 20-alignment fit, 14 of its
 #: sd).

@@ -519,7 +519,7 @@ def eye_stage(sessions: dict, display: DisplayResult | None, *, eye_model, model
     registered SPAAM model or ``"auto"``. ``alignments_input``: how the alignments were read
     (``format``, ``rows_up``, ``flip_height_px``); ``ubitrack``: session -> Ubitrack's P. A fit
     that cannot be made is an :class:`InputError` naming the eye (``source``: the alignments)."""
-    from calibration.evaluate import select_cross_session
+    from calibration.spaam_validation import select_cross_session
     from calibration.spaam import fit_auto, fit_model, ipd_from_fits, reprojection_rms_px, rotation_center_estimate
 
     screens = dict(display.screens) if display is not None else {}

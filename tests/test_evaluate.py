@@ -15,7 +15,7 @@ import pytest
 from arcal.cli.main import main
 from arcal.profiles import load_headset, load_user
 from arcal.viewer import StereoViewer
-from calibration.evaluate import cross_session, cross_session_selected, error_summary
+from calibration.spaam_validation import cross_session, cross_session_selected, error_summary
 from simulation.users import simulate_alignments, spread_points
 from conftest import SHARED
 

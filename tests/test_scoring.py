@@ -162,7 +162,7 @@ def test_tracker_draws_give_an_interval():
     """16 seeded tracker-noise draws per (mode, depth): the row is their mean, the interval their
     2.5-97.5 % range; a mode without a tracker has one draw and a zero-width interval; the draws
     are a stream per (seed, mode, depth)."""
-    from arcal.pipeline.evaluate import evaluate
+    from arcal.pipeline.mode_scoring import evaluate
 
     cfgs = build_render_configs(["conventional", "gaze-contingent"], nominal=NOM, true_viewer=TV, true_display=TD,
                                 ipd_setting_m=U.ipd_setting_m, tracker=TrackerSettings(math.radians(0.3)))
@@ -182,7 +182,7 @@ def test_tracker_draws_give_an_interval():
 
 @pytest.mark.slow
 def test_rendered_and_analytic_scorers_agree():
-    from arcal.pipeline.evaluate import evaluate
+    from arcal.pipeline.mode_scoring import evaluate
 
     cfgs = build_render_configs(["conventional", "gaze-contingent"], nominal=NOM, true_viewer=TV, true_display=TD,
                                 ipd_setting_m=U.ipd_setting_m, tracker=TrackerSettings(math.radians(0.3)))

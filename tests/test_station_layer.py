@@ -18,16 +18,16 @@ def _plain(x):
 
 def test_one_registry_of_spaam_models():
     from arcal.cli.calibrate import SPAAM_MODEL_CHOICES
-    from calibration import evaluate
+    from calibration import spaam_validation as validation
     from calibration.spaam import MIN_ALIGNMENTS, MODELS, SPAAM_MODELS, fit_auto, model_names, spaam_model
     from arcal.errors import ArcalValueError
 
     assert SPAAM_MODEL_CHOICES == MODELS + ("auto",)  # the parser's copy (it imports no calibration module)
     assert MODELS == tuple(m.name for m in SPAAM_MODELS)
     assert MIN_ALIGNMENTS == {m.name: m.min_alignments for m in SPAAM_MODELS}
-    assert evaluate._N_PARAMS == {m.name: m.n_params for m in SPAAM_MODELS}
+    assert validation._N_PARAMS == {m.name: m.n_params for m in SPAAM_MODELS}
     assert model_names(display=False) == ("full",)
-    assert evaluate._candidates(None) == ["full"] and evaluate._candidates(object()) == list(MODELS)
+    assert validation._candidates(None) == ["full"] and validation._candidates(object()) == list(MODELS)
     assert spaam_model("full-dlt") is spaam_model("full")
     with pytest.raises(ArcalValueError, match="unknown SPAAM model 'nope'"):
         spaam_model("nope")

@@ -217,7 +217,7 @@ def test_rendered_scoring_in_a_worker_thread_gives_the_serial_rows():
     """evaluate() renders on its thread and finishes each (mode, depth) in a worker thread, one
     behind: every rendered row equals render_eye_views + metrics_from_pixels done in order."""
     from arcal.modes import TrackerSettings, build_render_configs
-    from arcal.pipeline.evaluate import evaluate
+    from arcal.pipeline.mode_scoring import evaluate
     from arcal.profiles import load_headset, load_user
     from arcal.scoring import metrics_from_pixels, summarise_metrics
     from rendering.eyecam import CardScene, eye_cameras, render_eye_views

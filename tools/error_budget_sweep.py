@@ -59,7 +59,7 @@ def _run_task(k: int) -> dict:
     from arcal.modes import TUNING_NOISE_ARCMIN, TrackerSettings, build_render_configs
     from arcal.pipeline.alignment import predict_alignment
     from arcal.pipeline.demo import run_station
-    from arcal.pipeline.evaluate import evaluate
+    from arcal.pipeline.mode_scoring import evaluate
     from arcal.profiles import load_headset, load_station, load_user
     from calibration.capture import load_capture
     from calibration.station import camera_stage

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from calibration.alignments import ITOH_SCREEN_PX, read_itoh_session
-from calibration.evaluate import cross_session, cross_session_selected
+from calibration.spaam_validation import cross_session, cross_session_selected
 from calibration.spaam import fit_eye, fit_full, fit_gc_eye, reprojection_rms_px, screen_from_projection
 
 SESSIONS = [str(i) for i in range(1, 11)]

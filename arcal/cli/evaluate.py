@@ -100,7 +100,7 @@ def _calibrated_eyes(raw, display, src):
 
     from arcal.calfile import screen_from_dict
     from arcal.eye import EyeModel
-    from calibration.evaluate import CalibratedEye
+    from calibration.spaam_validation import CalibratedEye
     from calibration.spaam import spaam_model
 
     em = raw.get("eye_model") or {}
@@ -145,7 +145,7 @@ def _calibrated_eyes(raw, display, src):
 def _held_out(args):
     from arcal.calfile import provenance
     from arcal.cli.calibrate import load_spaam_inputs
-    from calibration.evaluate import error_summary, pixel_errors
+    from calibration.spaam_validation import error_summary, pixel_errors
 
     if not args.data:
         raise InputError("give the alignments to evaluate on (DATA)", field="data")
@@ -205,7 +205,7 @@ def _held_out(args):
 def _cross(args):
     from arcal.cli.calibrate import load_spaam_inputs
     from arcal.cli.common import eye_model_from_flags
-    from calibration.evaluate import cross_session, cross_session_selected
+    from calibration.spaam_validation import cross_session, cross_session_selected
 
     if args.data:
         raise InputError("with --cross every session goes after --cross", field="data")

@@ -16,7 +16,7 @@ from arcal.conventions import EYES
 from arcal.errors import DegenerateError, InputError
 from arcal.io import atomic_output_dir
 from arcal.modes import SCORE_MODES, TUNING_NOISE_ARCMIN, TrackerSettings, build_render_configs
-from arcal.pipeline.evaluate import evaluate
+from arcal.pipeline.mode_scoring import evaluate
 from arcal.pipeline.report import write_report
 from arcal.progress import progress, progress_done
 from arcal.profiles import HeadsetProfile, UserProfile, load_station

@@ -24,7 +24,7 @@ from arcal.calfile import tool_version
 from arcal.conventions import EYES, RAD_TO_ARCMIN
 from arcal.errors import ArcalError
 from arcal.io import to_jsonable
-from arcal.pipeline.evaluate import Evaluation
+from arcal.pipeline.mode_scoring import Evaluation
 from arcal.report import plots as P
 from arcal.report.html import render_html
 from arcal.report.verdict import verdict
@@ -558,7 +558,7 @@ def write_report_json(folder: Path, report: dict) -> Path:
 def _zoom_scales(ev: Evaluation, depths) -> dict:
     """Per depth: the angle (arcmin) across one of the pictures' zoom tiles.
 
-    The pictures (:func:`arcal.pipeline.evaluate._picture`) crop ``2 * max(3 r, 8)`` eye-camera
+    The pictures (:func:`arcal.pipeline.mode_scoring._picture`) crop ``2 * max(3 r, 8)`` eye-camera
     pixels around the top-left dot (r its radius in camera pixels) and scale the crop to the tile;
     the eye camera has ``px_per_display_px`` (3) pixels per display pixel's angle. When the
     evaluation says the scale itself (``ev.zoom_arcmin``), that is used instead."""

@@ -6,7 +6,7 @@ mrcal, :func:`arcal.pipeline.demo.calibrate_station_camera`), as a station does.
 population (:mod:`arcal.population`), simulate the station's display views and the user's SPAAM
 alignments (:func:`simulation.station.simulate_station`, no intrinsics images), measure the display
 and fit SPAAM (:func:`arcal.pipeline.demo.run_station`: the stages of :mod:`calibration.station`),
-build every mode's renderer and score it at every depth (:func:`arcal.pipeline.evaluate.evaluate`,
+build every mode's renderer and score it at every depth (:func:`arcal.pipeline.mode_scoring.evaluate`,
 analytic or rendered). Each finished task's
 rows are written atomically to ``DIR/tasks/`` (so ``--resume`` loses none); the results table
 ``DIR/results.parquet`` is their concatenation in (unit, user) order.
@@ -175,7 +175,7 @@ def _run_task(spec, camera_text, unit_index, user_index):
     from arcal.calfile import load_calibration
     from arcal.modes import TrackerSettings, build_render_configs
     from arcal.pipeline.demo import run_station
-    from arcal.pipeline.evaluate import evaluate
+    from arcal.pipeline.mode_scoring import evaluate
     from calibration.capture import load_capture
     from simulation.station import simulate_station
 

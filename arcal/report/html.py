@@ -16,7 +16,7 @@ from arcal.report.plots import MODE_COLORS, results_png
 
 __all__ = ["plots_png", "render_html", "annotate_picture", "PICTURE_TILE_PX"]
 
-PICTURE_TILE_PX = 110  # arcal.pipeline.evaluate._picture: tiles of 110 px, 4 px apart (view, zoom per eye)
+PICTURE_TILE_PX = 110  # arcal.pipeline.mode_scoring._picture: tiles of 110 px, 4 px apart (view, zoom per eye)
 _TILE_STEP_PX = PICTURE_TILE_PX + 4
 
 plots_png = results_png  # the former name
