@@ -59,6 +59,11 @@ def cmd_bench(args) -> int:
         if "ratio_to_opencv_script" in r:
             verdict = (f"{'met' if r['meets_target'] else 'missed'}: {r['ratio_to_opencv_script']:.2f}x the OpenCV "
                        f"script's CPU s (target {r['target_ratio']:g}x)")
+        if "wall_ratio" in r:
+            verdict = (f"{'met' if r['meets_target'] else 'missed'}: {r['wall_ratio']:.2f}x the serial wall time "
+                       f"(target {r['target_wall_ratio']:g}x)")
+        if "ratio_to_store_floor" in r:
+            verdict += f" ({r['ratio_to_store_floor']:.2f}x the store floor)"
         if "skipped" in r:
             verdict = f"skipped: {r['skipped']}"
         err = r["error"]

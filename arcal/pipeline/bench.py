@@ -21,7 +21,7 @@ from arcal.progress import progress, progress_done
 
 __all__ = ["run_bench", "TARGETS", "bench_plot_png"]
 
-#: The issue's targets on the 2-core machine (seconds per operation), and ratios.
+#: The project's targets on a 2-core machine (seconds per operation), and ratios.
 TARGETS = {
     ("gc-update", "scalar"): 10e-6,
     ("gc-update", "batch"): 1 / 5e6,  # >= 10 M eye-frames/s = 5 M frames of both eyes
@@ -29,18 +29,20 @@ TARGETS = {
     ("spaam", "full-dlt"): 100e-6,
     ("spaam", "full-refine"): 2e-3,
     ("spaam", "eye"): 50e-6,
-    # rendered scoring per (mode, depth): issue #14's budget of 3 CPU s per (unit, user) with rendered
+    # rendered scoring per (mode, depth): a budget of 3 CPU s per (unit, user) with rendered
     # scoring, less the 1 CPU s of the analytic path, over the demo's 4 modes x 4 depths
     ("scoring", "rendered"): 2.0 / 16,
-    # issue #14: SPAAM with its validation at n = 10,000; 1e7 GC frames; CPU s per sweep task
+    # SPAAM with its validation at n = 10,000; 1e7 GC frames; CPU s per sweep task
     ("spaam", "auto-10000"): 1.0,
     ("gc-update", "batch-1e7"): 1.0,
     ("sweep-task", "analytic"): 1.0,
     ("sweep-task", "rendered"): 3.0,
+    # one hour of 1000 Hz gaze replayed (CPU seconds, the file left out)
+    ("gaze-replay-1h-1000Hz", "closed-form"): 2.0,
 }
-#: issue #14: 2 Dask workers at least this much faster than one on this 2-core machine
+#: 2 Dask workers at least this much faster than one on a 2-core machine
 SWEEP_SPEEDUP_TARGET = 1.7
-#: issue #14: working memory of 1e7 GC frames beyond the output arrays
+#: working memory of 1e7 GC frames beyond the output arrays
 GC_1E7_MEMORY_TARGET_MB = 500.0
 
 
@@ -133,8 +135,22 @@ def _gc_update(records, quick):
                             largest_entry=scale, error_frames=len(idx), threads=2,
                             engine="compiled (arcal.gc_kernel)" if engine == "auto" else "numpy chunks",
                             target_seconds=TARGETS[("gc-update", "batch")]))
-    out = V32 = P32 = None  # the 1e7 run below needs the memory
-    _gc_1e7(records, quick, g)
+    # the same frames as gaze directions: the trig-free kernel (arcal.gc_kernel.direction_gc_frames)
+    from arcal.conventions import gaze_direction
+
+    UB = gaze_direction(GB[..., 0], GB[..., 1])
+    ts = _times(lambda: g.update_batch(gaze_dir=UB, out=out), 3 if quick else 7, warm=1)
+    V32, P32 = out
+    err32 = max(float(np.abs(V32[idx].astype(float) - ref_v).max()), float(np.abs(P32[idx].astype(float) - ref_p).max()))
+    Vd, Pd = g.update_batch(gaze_dir=gaze_direction(G[..., 0], G[..., 1]), dtype=np.float64)
+    err_bd = max(float(np.abs(Vd - rv).max()), float(np.abs(Pd - rp).max()))
+    records.append(_rec("gc-update", "batch-dir", None, err32, "matrix entry (float32 output vs float64 screen methods)",
+                        nb, samples=ts, per=nb, eye_frames_per_s=2 * nb / float(np.median(ts)),
+                        float64_error=err_bd, largest_entry=scale, error_frames=len(idx), threads=2,
+                        engine="compiled, gaze as visual-axis directions (no trigonometry in the loop)",
+                        target_seconds=TARGETS[("gc-update", "batch")]))
+    out = V32 = P32 = UB = None  # the 1e7 run below needs the memory
+    _gc_1e7(records, quick, g, reference)
 
 
 def _working_memory_mb(fn) -> float:
@@ -149,21 +165,72 @@ def _working_memory_mb(fn) -> float:
         tracemalloc.stop()
 
 
-def _gc_1e7(records, quick, g):
-    """1e7 frames of both eyes into given float32 arrays (2.56 GB, touched before: their page faults,
-    6.1 s once measured on this VM for fresh memory, are the allocator's, not the update's). --quick times 1e6 and
-    states the per-frame rate's projection instead."""
+def _gc_1e7(records, quick, g, reference):
+    """1e7 frames of both eyes into given float32 arrays (2.56 GB, touched before: fresh memory's page
+    faults are the allocator's, not the update's), the gaze as angles (``batch-1e7``) and as
+    visual-axis directions (``batch-1e7-dir``, the kernel without trigonometry), against the store
+    floor: a numpy copy of the output's bytes (the views into the projections and back), timed in
+    the same rounds, so a slower spell of the shared machine slows all three. The direction form's
+    target: at most ``floor_ratio_target`` times the floor. Errors: the float32 output of 256 of the
+    timed frames against the screen methods in float64 (``reference``). --quick times 1e6 and
+    states the projection of the per-frame rate instead."""
+    from arcal.conventions import gaze_direction
+
+    floor_ratio_target = 2.0
     n = 1_000_000 if quick else 10_000_000
     G = np.random.default_rng(1).uniform(-0.6, 0.6, (n, 2, 2))
-    out = (np.ones((n, 2, 4, 4), np.float32), np.ones((n, 2, 4, 4), np.float32))
-    ts = _times(lambda: g.update_batch(G, out=out), 2 if quick else 3, warm=1)
-    mem = _working_memory_mb(lambda: g.update_batch(G, out=out))
+    U = np.empty((n, 2, 3))
+    for a in range(0, n, 1_000_000):  # in chunks: no temporaries the size of the run
+        U[a:a + 1_000_000] = gaze_direction(G[a:a + 1_000_000, :, 0], G[a:a + 1_000_000, :, 1])
+    V, P = out = (np.ones((n, 2, 4, 4), np.float32), np.ones((n, 2, 4, 4), np.float32))
+
+    def floor():
+        np.copyto(P, V)
+        np.copyto(V, P)
+
+    runs = {"angles": lambda: g.update_batch(G, out=out), "directions": lambda: g.update_batch(gaze_dir=U, out=out),
+            "floor": floor}
+    for fn in runs.values():  # untimed: the kernels loaded, each array once through the caches
+        fn()
+    ts = {k: [] for k in runs}
+    for _ in range(3 if quick else 5):  # rounds of all three, so that the ratios compare like with like
+        for k, fn in runs.items():
+            ts[k] += _times(fn, 1, warm=0)
+    idx = np.linspace(0, n - 1, 256).astype(int)
+    ref_v, ref_p = reference(G[idx])
+    largest = max(float(np.abs(ref_v).max()), float(np.abs(ref_p).max()))
+    nz_v, nz_p = ref_v != 0, ref_p != 0
+
+    def errors(run):
+        """Max abs error of the float32 entries, and the largest per-entry relative error."""
+        run()
+        ev, ep = np.abs(V[idx].astype(float) - ref_v), np.abs(P[idx].astype(float) - ref_p)
+        rel = max(float((ev[nz_v] / np.abs(ref_v[nz_v])).max()), float((ep[nz_p] / np.abs(ref_p[nz_p])).max()))
+        return max(float(ev.max()), float(ep.max())), rel
+
     scale = 1e7 / n
-    r = _rec("gc-update", "batch-1e7", None, float("nan"), "-", len(ts), samples=np.asarray(ts) * scale,
-             frames_timed=n, projected_from_frames=n if quick else None, output_gb=2 * out[0].nbytes / 1e9,
-             working_memory_mb=mem, working_memory_target_mb=GC_1E7_MEMORY_TARGET_MB, threads=2)
-    r["meets_target"] = bool(r["meets_target"] and mem <= GC_1E7_MEMORY_TARGET_MB)
-    records.append(r)
+    floor_s = np.asarray(ts["floor"]) * scale
+    common = dict(frames_timed=n, projected_from_frames=n if quick else None, output_gb=2 * V.nbytes / 1e9, threads=2,
+                  store_floor_seconds=float(np.median(floor_s)), store_floor_seconds_min=float(floor_s.min()),
+                  store_floor_samples=floor_s.tolist(), store_floor="numpy copy of the output's bytes (np.copyto)",
+                  largest_entry=largest, error_frames=len(idx))
+    unit = "matrix entry (float32 output vs float64 screen methods)"
+    for form, method in (("angles", "batch-1e7"), ("directions", "batch-1e7-dir")):
+        err, rel = errors(runs[form])
+        mem = _working_memory_mb(runs[form])
+        t = np.asarray(ts[form]) * scale
+        ratio = float(np.median(t) / np.median(floor_s))
+        extra = dict(error_relative_to_largest_entry=err / largest, error_relative_per_entry_max=rel,
+                     working_memory_mb=mem, working_memory_target_mb=GC_1E7_MEMORY_TARGET_MB,
+                     ratio_to_store_floor=ratio, ratio_to_store_floor_best=float(t.min() / floor_s.min()),
+                     ratio_to_store_floor_rounds=(np.asarray(ts[form]) / np.asarray(ts["floor"])).tolist(),
+                     gaze_input="angles [theta_h, theta_v] (cos, sin per eye)" if form == "angles"
+                     else "visual-axis directions (no trigonometry in the loop)")
+        if form == "directions":  # judged against the floor measured in the same rounds
+            extra.update(target_seconds=floor_ratio_target * float(np.median(floor_s)), target_ratio=floor_ratio_target)
+        r = _rec("gc-update", method, None, err, unit, len(t), samples=t, **common, **extra)
+        r["meets_target"] = bool(r["meets_target"] and mem <= GC_1E7_MEMORY_TARGET_MB)
+        records.append(r)
 
 
 def _disparity_map(records, quick):
@@ -569,21 +636,73 @@ def _sweep_speedup(records, quick, workdir: Path):
     records.append(r)
 
 
+#: 32 analytic tasks on 2 Dask workers finish in at most this share of the serial wall time.
+SWEEP_ENGINES_TARGET = 0.8
+
+
+def _sweep_engines(records, quick, workdir: Path):
+    """``arcal sweep`` as a user runs it (a fresh process, the station camera calibrated, every
+    output written) on 32 analytic tasks (16 users x 2 units of hololens1), ``--engine serial``
+    against ``--engine dask --workers 2``, alternating (serial, dask), (dask, serial), ... so that
+    the machine's drifts hit both alike; the ratio of the median wall times."""
+    import json
+    import subprocess
+    import sys
+
+    walls = {"serial": [], "dask": []}
+    starts = []
+    pairs = 1 if quick else 2
+    for i in range(pairs):
+        for eng in (("serial", "dask") if i % 2 == 0 else ("dask", "serial")):
+            out = workdir / f"sweep-engines-{eng}-{i}"
+            cmd = [sys.executable, "-m", "arcal.cli.main", "sweep", "--headset", "hololens1", "--users", "16",
+                   "--units", "2", "--analytic-only", "--engine", eng, "--workers", "2", "--seed", str(200 + i),
+                   "--out", str(out), "--json"]
+            w0 = time.perf_counter()
+            r = subprocess.run(cmd, capture_output=True, text=True)
+            walls[eng].append(time.perf_counter() - w0)
+            if r.returncode != 0:
+                raise RuntimeError(f"arcal sweep --engine {eng} failed: {r.stderr.strip().splitlines()[-1:]}")
+            if eng == "dask":
+                starts.append(json.loads(r.stdout)["seconds"].get("cluster_start"))
+    ratio = float(np.median(walls["dask"]) / np.median(walls["serial"]))
+    r = _rec("sweep-engines", "32 tasks, dask 2 workers vs serial", float(np.median(walls["dask"])), float("nan"), "-",
+             len(walls["dask"]), samples=walls["dask"], seconds_kind="wall seconds of the whole command (dask)",
+             serial_seconds=walls["serial"], dask_seconds=walls["dask"], wall_ratio=ratio,
+             target_wall_ratio=SWEEP_ENGINES_TARGET, dask_cluster_start_seconds=starts,
+             unit_of_work="32 analytic (unit, user) tasks, camera calibration and outputs included")
+    r["meets_target"] = bool(ratio <= SWEEP_ENGINES_TARGET)
+    records.append(r)
+
+
 def _gaze_replay(records, quick):
-    """One hour of 1000 Hz gaze (3.6 M frames) through the gaze-contingent replay under the issue's
-    contract (display = tracker = 1000 Hz, 20 ms latency, hold, no noise), one core: the true gaze
-    solve, the strategy, the vergence error per frame, the static baseline and the summary (no file
-    I/O). Error: the closed-form path against the renderer's GC update matrices on 100 k frames."""
+    """One hour of 1000 Hz gaze (3,600,000 frames; ``--quick``: ten minutes, 600,000 frames, and the
+    record's name says so) through the gaze-contingent replay under the record's contract (display =
+    tracker = 1000 Hz, 20 ms latency, hold, no noise), one core: the true gaze solve, the strategy,
+    the vergence error per frame, the static baseline and the summary; ``seconds`` (and the CPU
+    target) leave the file out. The same trace is then written to CSV (:func:`write_trace`) and, in
+    interleaved rounds, read by a bare ``pyarrow.csv.read_csv`` (inferred types, the floor of reading
+    the file), by :func:`read_trace`, and replayed end to end from the file (read, solve, replay,
+    summary): CPU seconds with pyarrow's threads, their ratios to the bare read against the
+    targets (1.5x for the reader, 4x for the job and for simulating and writing the trace). Error:
+    the closed-form path against the renderer's GC update matrices on 100 k frames."""
+    import pyarrow.csv as pacsv
+
     from arcal.gaze.replay import prepare_trace, replay
-    from arcal.gaze.trace import GazeTrace, simulate_trace
+    from arcal.gaze.trace import GazeTrace, read_trace, simulate_trace, write_trace
     from arcal.profiles import load_headset, load_user
 
+    read_ratio_target, job_ratio_target, write_ratio_target = 1.5, 4.0, 4.0
     v, d = load_user("average").viewer(), load_headset("hololens1").true_display()
     n_s = 600.0 if quick else 3600.0
+    task = "gaze-replay-10min-1000Hz-quick" if quick else "gaze-replay-1h-1000Hz"
+    rounds = 2 if quick else 3
+    c0 = time.process_time()
     trace = simulate_trace(n_s, 1000.0, seed=0)
+    simulate_cpu = time.process_time() - c0
     kw = dict(display_rate_hz=1000.0, tracker_rate_hz=1000.0, latency_s=0.02, strategy="hold")
     walls, cpus = [], []
-    for _ in range(2 if quick else 3):
+    for _ in range(rounds):
         w0, c0 = time.perf_counter(), time.process_time()
         replay(prepare_trace(trace, v), d, **kw).summary()
         walls.append(time.perf_counter() - w0)
@@ -595,17 +714,147 @@ def _gaze_replay(records, quick):
     w0 = time.perf_counter()
     replay(ps, d, path="gc-update", **kw)
     t_gc = (time.perf_counter() - w0) * len(trace) / len(sub)
-    cpu_filter = []  # the same hour with a predicting strategy and a noisy tracker
+    cpu_filter = []  # the same trace with a predicting strategy and a noisy tracker
     for _ in range(2):
         c0 = time.process_time()
         replay(prepare_trace(trace, v), d, **{**kw, "strategy": "filter", "tracker_noise_rad": math.radians(0.27)}).summary()
         cpu_filter.append(time.process_time() - c0)
+
+    def timed(fn):
+        w0, c0 = time.perf_counter(), time.process_time()
+        out = fn()
+        return out, time.perf_counter() - w0, time.process_time() - c0
+
+    with tempfile.TemporaryDirectory(prefix="arcal-bench-gaze-") as tmp:
+        path = Path(tmp) / "trace.csv"
+        _, write_wall, write_cpu = timed(lambda: write_trace(path, trace))
+        file_bytes = path.stat().st_size
+        back = read_trace(path)
+        exact = bool(np.array_equal(back.t_s.view(np.uint64), trace.t_s.view(np.uint64))
+                     and np.array_equal(back.fixation_m.view(np.uint64), trace.fixation_m.view(np.uint64))
+                     and np.array_equal(back.event_code, trace.event_code))
+        del back
+        steps = {"bare": lambda: pacsv.read_csv(str(path)), "reader": lambda: read_trace(path),
+                 "job": lambda: replay(prepare_trace(read_trace(path), v), d, **kw).summary()}
+        got = {k: [] for k in steps}
+        for i in range(rounds + 1):  # the first round warms the page cache and the imports: not counted
+            for k in (list(steps) if i % 2 == 0 else list(steps)[::-1]):
+                _, w, c = timed(steps[k])
+                if i:
+                    got[k].append((w, c))
+    med = {k: (float(np.median([x[0] for x in v_])), float(np.median([x[1] for x in v_]))) for k, v_ in got.items()}
+    bare_cpu = med["bare"][1]
+    read_ratio = med["reader"][1] / bare_cpu
+    job_ratio = med["job"][1] / bare_cpu
+    write_ratio = (simulate_cpu + write_cpu) / bare_cpu
     t = float(np.median(walls))
-    records.append(_rec("gaze-replay-1h-1000Hz", "closed-form", t, err, "arcmin vs the GC update path", len(trace), samples=walls,
-                        target_seconds=2.0, meets_target=bool(np.median(cpus) <= 2.0), cpu_seconds_min=min(cpus),
+    target = 2.0 * len(trace) / 3_600_000  # the 1 h target, per frame
+    extra = {}
+    if quick:
+        extra["quick"] = (f"a {n_s / 60:g}-minute trace ({len(trace):,} frames), not the 1 h of the target; "
+                          "the CPU target is the 1 h one scaled by the frames")
+    records.append(_rec(task, "closed-form", t, err, "arcmin vs the GC update path", len(trace), samples=walls,
+                        target_seconds=target, meets_target=bool(np.median(cpus) <= target), cpu_seconds_min=min(cpus),
                         cpu_seconds_median=float(np.median(cpus)), target_judged_on="the median CPU seconds",
                         cpu_seconds_samples=cpus, frames_per_s=len(trace) / t, gc_update_path_seconds=t_gc,
-                        filter_noisy_cpu_seconds_min=min(cpu_filter)))
+                        filter_noisy_cpu_seconds_min=min(cpu_filter), trace_duration_s=n_s, n_frames=len(trace),
+                        trace_file_bytes=file_bytes, csv_round_trip_exact=exact,
+                        ratios_judged_on="CPU seconds (pyarrow's threads included), medians of interleaved rounds",
+                        bare_pyarrow_read_cpu_seconds=[x[1] for x in got["bare"]],
+                        bare_pyarrow_read_wall_seconds=[x[0] for x in got["bare"]],
+                        read_trace_cpu_seconds=[x[1] for x in got["reader"]],
+                        read_trace_wall_seconds=[x[0] for x in got["reader"]],
+                        read_ratio_to_bare_pyarrow=read_ratio, target_read_ratio=read_ratio_target,
+                        meets_read_ratio_target=bool(read_ratio <= read_ratio_target),
+                        end_to_end_cpu_seconds=[x[1] for x in got["job"]],
+                        end_to_end_wall_seconds=[x[0] for x in got["job"]],
+                        end_to_end_includes="read_trace, prepare_trace, replay, summary (no process start-up)",
+                        end_to_end_ratio_to_bare_pyarrow=job_ratio, target_end_to_end_ratio=job_ratio_target,
+                        meets_end_to_end_ratio_target=bool(job_ratio <= job_ratio_target),
+                        simulate_cpu_seconds=simulate_cpu, write_trace_cpu_seconds=write_cpu,
+                        write_trace_wall_seconds=write_wall, simulate_and_write_ratio_to_bare_pyarrow=write_ratio,
+                        target_simulate_and_write_ratio=write_ratio_target,
+                        meets_simulate_and_write_ratio_target=bool(write_ratio <= write_ratio_target), **extra))
+
+
+#: ``arcal calibrate camera`` on OpenCV's photos within this many times the plain OpenCV
+#: script's CPU seconds
+CALIBRATE_CAMERA_RATIO_TARGET = 3.0
+#: The plain OpenCV script ``arcal calibrate camera`` is compared with: the photos' chessboard corners
+#: (findChessboardCorners, cornerSubPix), then one calibrateCamera (no warp, uncertainty or
+#: cross-validation). Its argument: the photos' glob.
+_OPENCV_CAMERA_SCRIPT = """
+import glob, sys
+import cv2
+import numpy as np
+objp = np.zeros((6 * 9, 3), np.float32)
+objp[:, :2] = np.mgrid[0:9, 0:6].T.reshape(-1, 2) * 0.025
+crit = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 30, 0.001)
+obj, img = [], []
+for p in sorted(glob.glob(sys.argv[1])):
+    g = cv2.imread(p, cv2.IMREAD_GRAYSCALE)
+    ok, c = cv2.findChessboardCorners(g, (9, 6), None)
+    if ok:
+        obj.append(objp)
+        img.append(cv2.cornerSubPix(g, c, (11, 11), (-1, -1), crit))
+rms, K, dist, rvecs, tvecs = cv2.calibrateCamera(obj, img, g.shape[::-1], None, None)
+print(len(img), rms)
+"""
+
+
+def _calibrate_camera(records, quick, workdir: Path):
+    """``arcal calibrate camera --images --board --out`` on OpenCV's 13 sample photos (Debian's
+    opencv-doc, or the folder in ARCAL_OPENCV_SAMPLES) against the plain OpenCV script
+    (:data:`_OPENCV_CAMERA_SCRIPT`), each a new process (start-up, imports and exit counted), CPU
+    seconds (user + system, from the children's resource usage), runs interleaved (arcal, script,
+    arcal, ...) so that drifts of the machine hit both alike; the ratio of the medians against
+    :data:`CALIBRATE_CAMERA_RATIO_TARGET`. Every run's model file is compared: the same bytes."""
+    import hashlib
+    import os
+    import resource
+    import subprocess
+    import sys
+
+    folder = Path(os.environ.get("ARCAL_OPENCV_SAMPLES", "/usr/share/doc/opencv-doc/examples/data"))
+    if len(sorted(folder.glob("left[0-9][0-9].jpg"))) != 13:
+        records.append(_rec("calibrate-camera", "arcal", float("nan"), float("nan"), "-", 0,
+                            skipped=f"OpenCV's 13 sample photos left01..left14.jpg are not in {folder} (opencv-doc)"))
+        return
+    images = str(folder / "left[0-9][0-9].jpg")
+    board = workdir / "opencv-board.toml"
+    board.write_text('kind = "chessboard"\ncorners = [9, 6]\nsquare = "25mm"\n')
+    model = workdir / "opencv-left.cameramodel"
+    arcal_cmd = [sys.executable, "-c", "import sys; from arcal.cli.main import console_main; sys.exit(console_main())",
+                 "calibrate", "camera", "--images", images, "--board", str(board), "--out", str(model), "--force"]
+    script_cmd = [sys.executable, "-c", _OPENCV_CAMERA_SCRIPT, images]
+
+    def cpu_seconds(cmd) -> float:
+        before = resource.getrusage(resource.RUSAGE_CHILDREN)
+        subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        after = resource.getrusage(resource.RUSAGE_CHILDREN)
+        return (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+
+    n = 3 if quick else 5
+    arcal_s, script_s, models = [], [], set()
+    for i in range(n):
+        for which in (("arcal", "script") if i % 2 == 0 else ("script", "arcal")):
+            if which == "arcal":
+                arcal_s.append(cpu_seconds(arcal_cmd))
+                models.add(hashlib.sha256(model.read_bytes()).hexdigest())
+            else:
+                script_s.append(cpu_seconds(script_cmd))
+    ratio = float(np.median(arcal_s) / np.median(script_s))
+    kind = "CPU seconds (user + system) of a new process"
+    records.append(_rec("calibrate-camera", "OpenCV script", None, float("nan"), "-", n, samples=script_s,
+                        seconds_kind=kind, includes="findChessboardCorners + cornerSubPix on 13 photos, one "
+                                                    "calibrateCamera; python's start-up and imports"))
+    r = _rec("calibrate-camera", "arcal", None, float("nan"), "-", n, samples=arcal_s, seconds_kind=kind,
+             ratio_to_opencv_script=ratio, target_ratio=CALIBRATE_CAMERA_RATIO_TARGET,
+             ratios=[a / s for a, s in zip(arcal_s, script_s)], model_files_identical=len(models) == 1,
+             includes="the arcal program's start-up and exit, detection, mrcal's solve with the board warp, "
+                      "calibrateCamera on the same corners, the projection uncertainty and the cross-validation")
+    r["meets_target"] = bool(ratio <= CALIBRATE_CAMERA_RATIO_TARGET)
+    records.append(r)
 
 
 def run_bench(*, quick: bool = False, quiet: bool = False) -> list[dict]:
@@ -618,8 +867,10 @@ def run_bench(*, quick: bool = False, quiet: bool = False) -> list[dict]:
                  ("station", lambda: _station(records, quick, work)),
                  ("scoring and rendering", lambda: _scoring_and_render(records, quick)),
                  ("demo", lambda: _demo(records, quick, work)),
+                 ("calibrate camera (OpenCV's photos)", lambda: _calibrate_camera(records, quick, work)),
                  ("sweep task", lambda: _sweep_task(records, quick, work)),
                  ("sweep speed-up (Dask, 1 and 2 workers)", lambda: _sweep_speedup(records, quick, work)),
+                 ("sweep engines (32 tasks, Dask against serial)", lambda: _sweep_engines(records, quick, work)),
                  ("gaze replay", lambda: _gaze_replay(records, quick))]
         for i, (name, fn) in enumerate(steps):
             progress(f"bench: {name} ({i + 1}/{len(steps)})", quiet=quiet)
