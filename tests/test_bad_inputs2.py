@@ -348,7 +348,7 @@ def test_a_folder_arcal_did_not_write_is_not_replaced(work, capsys):
     assert main(["noparallax", "stimuli", "--out", "stim"]) == 0
     assert main(["noparallax", "stimuli", "--out", "stim"]) == 2
     assert main(["noparallax", "stimuli", "--out", "stim", "--force"]) == 0
-    assert not [p for p in work.iterdir() if ".arcal-" in p.name]
+    assert not [p for p in work.iterdir() if p.name.startswith(".")]  # no temporary, old output or lock left
 
 
 # -- the CLI's own rules ------------------------------------------------------------------------------
