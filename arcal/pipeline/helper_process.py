@@ -109,9 +109,3 @@ class HelperProcess:
         for p in self.processes:
             p.join(timeout_s)
         self.pool.shutdown(wait=True, cancel_futures=True)
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        self.close()
