@@ -454,25 +454,20 @@ def _check_trace_stat(p: Path, st) -> None:
 
 
 def _map_trace(p: Path):
-    """The file's bytes memory-mapped read-only (no copy: a trace is hundreds of MB). Opened as
-    :mod:`arcal.io` opens its inputs: non-blocking (a FIFO swapped in cannot hang the open) and
-    checked again on the open descriptor (a regular file, within MAX_TRACE_BYTES, not empty)."""
+    """The file's bytes memory-mapped read-only (no copy: a trace is hundreds of MB). Opened by
+    :func:`arcal.io.open_input`, the opening of every input (non-blocking: a FIFO swapped in cannot
+    hang it; checked again on the open descriptor: a regular file within MAX_TRACE_BYTES), not empty."""
     import mmap
 
-    try:
-        fd = os.open(p, os.O_RDONLY | os.O_NONBLOCK | os.O_CLOEXEC)
-    except PermissionError:
-        raise InputError("permission denied", source=str(p)) from None
-    except OSError as exc:
-        raise InputError(f"cannot read: {exc.strerror}", source=str(p)) from None
-    try:
-        st = os.fstat(fd)
+    from arcal.io import open_input
+
+    with open_input(p, max_bytes=MAX_TRACE_BYTES) as f:
+        st = os.fstat(f.fileno())
         _check_trace_stat(p, st)
-        return mmap.mmap(fd, st.st_size, access=mmap.ACCESS_READ)  # keeps its own descriptor
-    except OSError as exc:
-        raise InputError(f"cannot read: {exc.strerror}", source=str(p)) from None
-    finally:
-        os.close(fd)
+        try:
+            return mmap.mmap(f.fileno(), st.st_size, access=mmap.ACCESS_READ)  # keeps its own descriptor
+        except OSError as exc:
+            raise InputError(f"cannot read: {exc.strerror}", source=str(p)) from None
 
 
 def _empty_file(src):
