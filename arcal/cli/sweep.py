@@ -96,7 +96,9 @@ def cmd_sweep(args) -> int:
         summary = summarise(res["table"], seed=args.seed)
         sens = None
         if args.sensitivity:
-            cam = (Path(args.out) / "station.cameramodel").read_text()
+            from arcal.io import read_input_text
+
+            cam = read_input_text(Path(args.out) / "station.cameramodel")
             sens = sensitivity(spec, res["table"], Path(args.out), engine=res["engine"], workers=args.workers,
                                scheduler=args.scheduler, quiet=False, camera_text=cam, dask_engine=eng)
     finally:

@@ -14,7 +14,7 @@ from pathlib import Path
 from arcal.calfile import calibration_record, load_calibration, provenance, write_calibration, write_display
 from arcal.conventions import EYES
 from arcal.errors import DegenerateError, InputError
-from arcal.io import atomic_output_dir
+from arcal.io import atomic_output_dir, read_input_bytes
 from arcal.modes import SCORE_MODES, TUNING_NOISE_ARCMIN, TrackerSettings, build_render_configs
 from arcal.pipeline.mode_scoring import evaluate
 from arcal.pipeline.report import write_report
@@ -401,7 +401,7 @@ def run_score(out, *, calibration_path, headset: HeadsetProfile, user: UserProfi
         if not any(r.get("disparity_error_arcmin") is not None for r in report["results"]):
             why = sorted({str(r.get("unscored_reason") or "no reason recorded") for r in report["results"]})
             raise InputError(f"nothing could be scored ({'; '.join(why)})", source=str(calibration_path))
-        (tmp / "calibration.json").write_bytes(Path(calibration_path).read_bytes())
+        (tmp / "calibration.json").write_bytes(read_input_bytes(calibration_path, field="--calibration"))
     if photos_out is not None:
         from simulation.photos import write_simulated_photos
 

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import datetime as _dt
 import functools
-import hashlib
 import json
 import math
 import shlex
@@ -20,10 +19,10 @@ from pathlib import Path
 
 import numpy as np
 
-from arcal.calfile import tool_version
+from arcal.calfile import sha256_file, tool_version
 from arcal.conventions import EYES, RAD_TO_ARCMIN
-from arcal.errors import ArcalError
-from arcal.io import to_jsonable
+from arcal.errors import ArcalError, InputError
+from arcal.io import read_input_text, to_jsonable
 from arcal.pipeline.mode_scoring import Evaluation
 from arcal.report import plots as P
 from arcal.report.html import render_html
@@ -65,22 +64,21 @@ def summary_sentence(records) -> str:
 
 
 def _sha256(p: Path) -> str | None:
+    """The input's hash as calibration files record it (:func:`arcal.calfile.sha256_file`), None
+    where it cannot be read (the report then says the file is gone)."""
     try:
-        h = hashlib.sha256()
-        with open(p, "rb") as f:
-            for chunk in iter(lambda: f.read(1 << 20), b""):
-                h.update(chunk)
-        return h.hexdigest()
-    except OSError:
+        return sha256_file(p)
+    except (OSError, InputError):
         return None
 
 
 def _read_json(p: Path | None) -> dict | None:
+    """A JSON output read back through the bounded reader, None where it is missing or unreadable."""
     if p is None or not p.is_file():
         return None
     try:
-        return json.loads(p.read_text())
-    except (OSError, ValueError):
+        return json.loads(read_input_text(p))
+    except (OSError, ValueError, InputError):
         return None
 
 

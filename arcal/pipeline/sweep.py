@@ -34,7 +34,7 @@ import numpy as np
 
 from arcal.conventions import EYES
 from arcal.errors import ArcalError, InputError
-from arcal.io import atomic_write_bytes, atomic_write_text, to_jsonable
+from arcal.io import atomic_write_bytes, atomic_write_text, read_input_text, to_jsonable
 from arcal.population import ADULTS, UnitTolerance, UserDistribution, draw_user, ipd_setting_error_m, task_rng
 
 __all__ = ["SweepSpec", "run_task", "run_sweep", "summarise", "sensitivity", "SENSITIVITY_FACTORS",
@@ -90,9 +90,12 @@ class SweepSpec:
 
 
 def _sha256_file(path) -> str | None:
+    """A profile's hash as calibration files record it; None for a profile without a file."""
+    from arcal.calfile import sha256_file
+
     try:
-        return hashlib.sha256(Path(path).read_bytes()).hexdigest()
-    except OSError:
+        return sha256_file(path)
+    except (OSError, InputError):
         return None
 
 
@@ -489,7 +492,13 @@ def _check_folder(folder: Path, spec: SweepSpec, resume: bool, force: bool) -> N
             raise InputError("exists and is not an arcal sweep folder (no sweep.json); choose another --out",
                              source=str(folder), field="--out")
         if resume:
-            old = json.loads(meta.read_text()).get("fingerprint")
+            try:
+                meta_json = json.loads(read_input_text(meta))
+            except ValueError:
+                meta_json = None
+            if not isinstance(meta_json, dict):
+                raise InputError("is not a sweep's JSON", source=str(meta), field="--resume")
+            old = meta_json.get("fingerprint")
             if old != fp:
                 diff = sorted(k for k in fp if (old or {}).get(k) != fp[k])
                 raise InputError(f"was written by a different sweep ({', '.join(diff)} differ); --resume needs the "
@@ -569,9 +578,9 @@ def run_sweep(spec: SweepSpec, folder, *, engine: str = "auto", workers: int = 2
         if camera_text is not None:
             if not cam_path.exists():
                 atomic_write_text(cam_path, camera_text, force=True)
-            camera_text = cam_path.read_text()
+            camera_text = read_input_text(cam_path)
         elif cam_path.exists():
-            camera_text = cam_path.read_text()
+            camera_text = read_input_text(cam_path)
         else:
             _say(quiet, "sweep: calibrating the station camera (once per sweep)"
                  + (f"; starting {workers} Dask workers meanwhile" if own and not scheduler else ""))
