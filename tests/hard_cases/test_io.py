@@ -193,11 +193,12 @@ def test_a_signal_whose_raise_a_library_swallows_still_interrupts_the_command(tm
 
     monkeypatch.setattr(command, "atomic_output_dir", building_then_a_swallowed_signal)
     monkeypatch.chdir(tmp_path)
+    before = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}  # SIG_IGN in a background job
     rc = main(["noparallax", "stimuli", "--out", "stim", "--force"])
     err = capsys.readouterr().err
     assert rc == 128 + sig and err.strip() == f"arcal: interrupted by {signal.Signals(sig).name}; unfinished outputs removed"
     assert _snapshot(tmp_path / "stim") == old and _temporaries(tmp_path) == []
-    assert signal.getsignal(signal.SIGINT) is not signal.SIG_IGN  # the handlers given back
+    assert {s: signal.getsignal(s) for s in before} == before  # the handlers given back, as they were
     atomic_write_bytes(tmp_path / "after.txt", b"x")  # and a later write in this process not refused
 
 
