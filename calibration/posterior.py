@@ -243,18 +243,6 @@ def apply_eye_prior(result: dict, *, device: dict | None = None, seating_sd_m=SE
         out["rotation_center_joint_jacobian"] = post.joint_jacobian
         out["rotation_center_joint_noise_cov_m2"] = post.joint_noise_cov_m2
     for e in EYES:
-        p = post.eyes[e]
-        out["eyes"][e].update({"rotation_center_measured_m": p.measured_m, "rotation_center_measured_sd_m": p.measured_sd_m,
-                               "rotation_center_measured_cov_m2": p.measured_cov_m2,
-                               "rotation_center_eye_model_sd_m": p.eye_model_sd_m, "rotation_center_prior_m": p.prior_m,
-                               "rotation_center_prior_sd_m": p.prior_sd_m, "rotation_center_m": p.rotation_center_m,
-                               "rotation_center_sd_m": p.sd_m, "rotation_center_cov_m2": p.cov_m2,
-                               "prior_weight": p.prior_weight})
-    out["rotation_center_cross_cov_m2"] = post.cross_cov_m2
-    if post.ipd_mm is not None:
-        out["ipd_measured_mm"] = post.ipd_measured_mm
-        out["ipd_measured_sd_mm"] = post.ipd_measured_sd_mm
-        out["ipd_mm"] = post.ipd_mm
-        out["ipd_sd_mm"] = post.ipd_sd_mm
-    out["eye_prior"] = dict(post.used)
+        out["eyes"][e].update(post.eyes[e].record())
+    out.update(post.record())
     return out

@@ -284,6 +284,15 @@ class EyePosteriorEye:
     prior_sd_m: np.ndarray
     prior_weight: np.ndarray
 
+    def record(self) -> dict:
+        """The eye's keys in ``calibration.json``."""
+        return {"rotation_center_measured_m": self.measured_m, "rotation_center_measured_sd_m": self.measured_sd_m,
+                "rotation_center_measured_cov_m2": self.measured_cov_m2,
+                "rotation_center_eye_model_sd_m": self.eye_model_sd_m, "rotation_center_prior_m": self.prior_m,
+                "rotation_center_prior_sd_m": self.prior_sd_m, "rotation_center_m": self.rotation_center_m,
+                "rotation_center_sd_m": self.sd_m, "rotation_center_cov_m2": self.cov_m2,
+                "prior_weight": self.prior_weight}
+
 
 @dataclass(frozen=True, eq=False)
 class EyePosterior:
@@ -302,6 +311,15 @@ class EyePosterior:
     ipd_measured_sd_mm: float | None
     used: Mapping
     warning: str | None = None
+
+    def record(self) -> dict:
+        """Its top-level keys in ``calibration.json`` (the joint response's apart: a prediction's)."""
+        out = {"rotation_center_cross_cov_m2": self.cross_cov_m2}
+        if self.ipd_mm is not None:
+            out.update(ipd_measured_mm=self.ipd_measured_mm, ipd_measured_sd_mm=self.ipd_measured_sd_mm,
+                       ipd_mm=self.ipd_mm, ipd_sd_mm=self.ipd_sd_mm)
+        out["eye_prior"] = dict(self.used)
+        return out
 
 
 #: top-level keys of calibration.json that the eye stage writes (the rest is calfile's)
@@ -380,13 +398,7 @@ class EyeCalibration(_FileEqual):
                     d["rotation_center_display_jacobian"] = u.display_jacobian
                 d["rotation_center_display_sd_m"] = u.display_sd_m
             if post is not None:
-                p = post.eyes[e]
-                d.update({"rotation_center_measured_m": p.measured_m, "rotation_center_measured_sd_m": p.measured_sd_m,
-                          "rotation_center_measured_cov_m2": p.measured_cov_m2,
-                          "rotation_center_eye_model_sd_m": p.eye_model_sd_m, "rotation_center_prior_m": p.prior_m,
-                          "rotation_center_prior_sd_m": p.prior_sd_m, "rotation_center_m": p.rotation_center_m,
-                          "rotation_center_sd_m": p.sd_m, "rotation_center_cov_m2": p.cov_m2,
-                          "prior_weight": p.prior_weight})
+                d.update(post.eyes[e].record())
             eyes[e] = d
         out = {"model": self.model, "eyes": eyes, "warnings": self.all_warnings,
                "alignments_input": None if self.alignments_input is None else dict(self.alignments_input),
@@ -410,13 +422,7 @@ class EyeCalibration(_FileEqual):
             if post.joint_jacobian is not None:
                 out["rotation_center_joint_jacobian"] = post.joint_jacobian
                 out["rotation_center_joint_noise_cov_m2"] = post.joint_noise_cov_m2
-            out["rotation_center_cross_cov_m2"] = post.cross_cov_m2
-            if post.ipd_mm is not None:
-                out["ipd_measured_mm"] = post.ipd_measured_mm
-                out["ipd_measured_sd_mm"] = post.ipd_measured_sd_mm
-                out["ipd_mm"] = post.ipd_mm
-                out["ipd_sd_mm"] = post.ipd_sd_mm
-            out["eye_prior"] = dict(post.used)
+            out.update(post.record())
         for k, v in (self.extra or {}).items():
             out.setdefault(k, v)
         return out
