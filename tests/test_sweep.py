@@ -272,7 +272,8 @@ def test_an_existing_scheduler_runs_the_same_tasks(tmp_path, serial_table, camer
 @pytest.mark.parametrize("n, rendered, workers, cpus, scheduler, engine", [
     (8, False, 2, 2, None, "serial"),  # 8 x 1 s over 2 lanes saves 4 s: not twice the cluster's 4 s
     (32, False, 2, 2, None, "dask"),  # saves 16 s
-    (8, True, 2, 2, None, "dask"),  # 8 x 2.6 s saves 10.4 s
+    (8, True, 2, 2, None, "dask"),  # 8 x 2.8 s saves 11.2 s
+    (5, True, 2, 2, None, "serial"),  # 5 x 2.8 s saves 7 s
     (1000, False, 1, 2, None, "serial"),  # one worker: nothing runs side by side
     (1000, False, 4, 1, None, "serial"),  # one usable CPU, likewise
     (1, False, 2, 2, "tcp://127.0.0.1:8786", "dask"),  # a cluster that exists is the user's choice

@@ -48,7 +48,7 @@ ENGINES = ("auto", "serial", "dask")
 #: LocalCluster's start (scheduler, one nanny and one worker process each, their imports and the
 #: renderer) and each worker's first task over the others (shaders compiled, caches filled). The
 #: task costs are the bench's ``sweep-task`` records, rounded up.
-TASK_SECONDS = {"analytic": 1.0, "rendered": 2.6}
+TASK_SECONDS = {"analytic": 1.0, "rendered": 2.8}
 CLUSTER_OVERHEAD_SECONDS = 4.0
 
 
