@@ -254,6 +254,9 @@ def screen_from_dict(d: dict, *, source: str, prefix: str) -> VirtualScreen:
         s = VirtualScreen(c, R, w, h, pitch)
     except ArcalValueError as exc:
         raise InputError(str(exc), source=source, field=prefix + "R_head_screen") from None
+    om = d.get("optics_model")
+    if om is not None:
+        s = VirtualScreen(c, R, w, h, pitch, _optics_from_dict(om, s, source, prefix + "optics_model"))
     if c[2] >= 0:
         raise InputError(f"the screen centre is at z = {c[2]:+.4g} m, behind the viewer (in front is z < 0; the view "
                          "direction is -z)", source=source, field=prefix + "center_m")
@@ -266,18 +269,47 @@ def screen_from_dict(d: dict, *, source: str, prefix: str) -> VirtualScreen:
     return s
 
 
+def _optics_from_dict(om, screen, source, field):
+    """A screen's ``optics_model`` record (:meth:`arcal.optics.ImageOptics.as_dict`), checked."""
+    from arcal.optics import ImageOptics, check_plausible
+
+    if not isinstance(om, dict):
+        raise InputError("must be an object or null", source=source, field=field)
+    try:
+        o = ImageOptics.from_dict(om)
+    except (KeyError, TypeError, ValueError, ArcalValueError) as exc:
+        raise InputError(f"is not a valid optics model ({exc})", source=source, field=field) from None
+    check_plausible(o, screen, source=source, field=field)
+    return o
+
+
 def display_to_dict(display: Display) -> dict:
-    return {eye: {"center_m": s.center_m, "R_head_screen": s.R_head_screen, "width_px": s.width_px,
-                  "height_px": s.height_px, "pitch_m": s.pitch_m}
-            for eye, s in (("left", display.left), ("right", display.right))}
+    out = {}
+    for eye, s in (("left", display.left), ("right", display.right)):
+        out[eye] = {"center_m": s.center_m, "R_head_screen": s.R_head_screen, "width_px": s.width_px,
+                    "height_px": s.height_px, "pitch_m": s.pitch_m}
+        if s.optics is not None:
+            out[eye]["optics_model"] = s.optics.as_dict()
+    return out
 
 
-def display_from_dict(eyes: dict, *, source: str, prefix: str = "eyes.") -> Display:
+def display_from_dict(eyes: dict, *, source: str, prefix: str = "eyes.", one_eye: bool = False) -> Display | dict:
+    """Both eyes' screens as a :class:`Display`; with ``one_eye``, the screens present (eye -> screen:
+    a display.json of a one-eye capture)."""
     if not isinstance(eyes, dict):
         raise InputError("must be an object", source=source, field=prefix.rstrip("."))
+    if one_eye:
+        present = [e for e in ("left", "right") if e in eyes]
+        if not present:
+            raise InputError("holds neither eye", source=source, field=prefix.rstrip("."))
+        return {e: screen_from_dict(eyes[e], source=source, prefix=f"{prefix}{e}.") for e in present}
     screens = []
     for eye in ("left", "right"):
         if eye not in eyes or not isinstance(eyes[eye], dict):
+            if isinstance(eyes, dict) and any(e in eyes for e in ("left", "right")):
+                only = next(e for e in ("left", "right") if e in eyes)
+                raise InputError(f"measured the {only} eye only (a one-eye capture); SPAAM, rendering and scoring "
+                                 "need both eyes' display", source=source, field=prefix + eye)
             raise InputError("missing", source=source, field=prefix + eye)
         screens.append(screen_from_dict(eyes[eye], source=source, prefix=f"{prefix}{eye}."))
     if screens[0].center_m[0] >= screens[1].center_m[0]:
@@ -365,7 +397,7 @@ def display_record(measurement: dict, *, inputs: dict) -> dict:
 
 def write_display(path, record: dict, *, force: bool = False, flag: str = "--out") -> Path:
     """Write ``display.json`` atomically; the record is checked by the reader's rules first."""
-    display_from_dict(json.loads(json.dumps(_plain(record))).get("eyes"), source=str(path))
+    display_from_dict(json.loads(json.dumps(_plain(record))).get("eyes"), source=str(path), one_eye=True)
     return atomic_write_json(path, record, force=force, flag=flag)
 
 

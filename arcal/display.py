@@ -39,6 +39,10 @@ class VirtualScreen:
     width_px, height_px : int
     pitch_m : float, metres
         Size of one pixel on the virtual image.
+    optics : :class:`arcal.optics.ImageOptics` or None
+        How the real image departs from this plane (distortion, field curvature, pupil swim); None:
+        a perfect plane. The plane's pinhole (``projection_3x4``, ``gl_*``) ignores it; the
+        ``seen_*`` methods include it.
     """
 
     center_m: np.ndarray
@@ -46,6 +50,7 @@ class VirtualScreen:
     width_px: int = 1280
     height_px: int = 720
     pitch_m: float = 1e-3
+    optics: object = None
 
     def __post_init__(self):
         c = np.asarray(self.center_m, float).reshape(3)
@@ -62,6 +67,8 @@ class VirtualScreen:
         object.__setattr__(self, "R_head_screen", R)
         object.__setattr__(self, "width_px", int(self.width_px))
         object.__setattr__(self, "height_px", int(self.height_px))
+        if self.optics is not None and self.optics.is_plane:
+            object.__setattr__(self, "optics", None)
 
     # -- construction -------------------------------------------------------------------------
     @classmethod
@@ -98,6 +105,25 @@ class VirtualScreen:
         """Points on (or projected orthogonally onto) the screen (..., 3) -> pixels (..., 2)."""
         d = (np.asarray(p_m, float) - self.center_m) @ self.R_head_screen[:, :2]
         return d / self.pitch_m + self.principal_px
+
+    def seen_point(self, q_px, eye_m) -> np.ndarray:
+        """Where an eye at ``eye_m`` sees display pixel ``q_px`` (..., 3), headset frame: on the plane
+        without optics, else the optics' ``V(q, E)`` (:mod:`arcal.optics`)."""
+        if self.optics is None:
+            return self.pixel_to_point(q_px)
+        return self.optics.seen_point(self, q_px, eye_m)
+
+    def seen_pixel(self, eye_m, point_m, *, unconverged: str = "raise") -> np.ndarray:
+        """The display pixel (..., 2) an eye at ``eye_m`` sees in the direction of ``point_m``: the
+        plane's intersection without optics, else its inverse through them (``unconverged``: as
+        :meth:`arcal.optics.ImageOptics.seen_pixel`)."""
+        if self.optics is None:
+            return self.point_to_pixel(self.intersect(eye_m, point_m))
+        return self.optics.seen_pixel(self, eye_m, point_m, unconverged=unconverged)
+
+    def without_optics(self) -> "VirtualScreen":
+        """The plane alone."""
+        return VirtualScreen(self.center_m, self.R_head_screen, self.width_px, self.height_px, self.pitch_m)
 
     def intersect(self, eye_m, point_m) -> np.ndarray:
         """Where the line from ``eye_m`` through ``point_m`` meets the plane: (..., 3) metres.
@@ -204,7 +230,8 @@ class VirtualScreen:
 
         dp = np.asarray(dp, float).reshape(7)
         R = Rotation.from_rotvec(dp[3:6]).as_matrix() @ self.R_head_screen
-        return VirtualScreen(self.center_m + dp[:3], R, self.width_px, self.height_px, self.pitch_m * math.exp(dp[6]))
+        return VirtualScreen(self.center_m + dp[:3], R, self.width_px, self.height_px, self.pitch_m * math.exp(dp[6]),
+                             self.optics)
 
     def ndc_to_pixel(self, ndc_xy) -> np.ndarray:
         """GL normalised device coordinates (..., 2) -> OpenCV pixels (..., 2)."""

@@ -142,7 +142,7 @@ def task_rng(seed: int, unit: int, user: int) -> np.random.Generator:
 # -- headset units ------------------------------------------------------------------------------------
 
 TOLERANCE_KEYS = ("distance_scale_sd", "pitch_scale_sd", "separation_sd", "offset_sd", "rotation_sd",
-                  "ipd_setting_sd", "tracker_noise")
+                  "ipd_setting_sd", "tracker_noise", "optics_scale_sd")
 
 
 @dataclass(frozen=True)
@@ -156,6 +156,8 @@ class UnitTolerance:
     rotation_sd_rad: float = 0.0
     ipd_setting_sd_m: float = 0.0
     tracker_noise_rad: float = math.radians(0.3)
+    #: each optics term group's per-unit scale, 1 sd (a fraction), per eye and group independently
+    optics_scale_sd: float = 0.0
 
     def without(self, name: str) -> "UnitTolerance":
         """The same tolerances with ``name`` (a field) set to zero: a perfect part."""
@@ -185,10 +187,12 @@ def read_tolerance(table: dict, source: str) -> UnitTolerance:
              "offset_sd": (lambda v: parse_length_m(str(v), name="value"), 0.01),
              "rotation_sd": (lambda v: parse_angle_rad(str(v), name="value"), math.radians(5)),
              "ipd_setting_sd": (lambda v: parse_length_m(str(v), name="value"), 0.01),
-             "tracker_noise": (lambda v: parse_angle_rad(str(v), name="value"), math.radians(5))}
+             "tracker_noise": (lambda v: parse_angle_rad(str(v), name="value"), math.radians(5)),
+             "optics_scale_sd": (_fraction, 1.0)}
     names = {"distance_scale_sd": "distance_scale_sd", "pitch_scale_sd": "pitch_scale_sd",
              "separation_sd": "separation_sd_m", "offset_sd": "offset_sd_m", "rotation_sd": "rotation_sd_rad",
-             "ipd_setting_sd": "ipd_setting_sd_m", "tracker_noise": "tracker_noise_rad"}
+             "ipd_setting_sd": "ipd_setting_sd_m", "tracker_noise": "tracker_noise_rad",
+             "optics_scale_sd": "optics_scale_sd"}
     out = {}
     for k, v in table.items():
         fn, hi = parse[k]
@@ -218,6 +222,16 @@ def draw_departures(tol: UnitTolerance, seed: int, unit: int) -> dict:
         "offsets_m": (tol.offset_sd_m * z[3:6], tol.offset_sd_m * z[6:9]),
         "rotations_rad": (tol.rotation_sd_rad * z[9:12], tol.rotation_sd_rad * z[12:15]),
     }
+
+
+def draw_optics_scales(tol: UnitTolerance, seed: int, unit: int) -> tuple:
+    """Unit ``unit``'s scale of each optics term group (radial, tangential, curvature, swim) per eye
+    (2 x 4), ``1 + optics_scale_sd z`` with z from a stream of its own (the other departures' draws
+    do not change with it), clipped at 4 sd and at zero."""
+    rng = np.random.default_rng(np.random.SeedSequence([int(seed), STREAM_UNIT, int(unit), 7]))
+    z = np.clip(rng.standard_normal((2, 4)), -4.0, 4.0)
+    s = np.clip(1.0 + tol.optics_scale_sd * z, 0.0, None)
+    return tuple(tuple(map(float, row)) for row in s)
 
 
 def ipd_setting_error_m(tol: UnitTolerance, rng: np.random.Generator) -> float:

@@ -153,6 +153,12 @@ class HeadsetProfile:
     rotations_rad: tuple = (np.zeros(3), np.zeros(3))
     source: str = ""
     tolerance: object = None  # arcal.population.UnitTolerance from [tolerance], or None
+    #: the ``[optics]`` section's physical terms (:func:`read_optics_spec`; the left eye's, the right
+    #: mirrored), or None: perfect planes
+    optics_spec: dict | None = None
+    #: this unit's scale of each optics term group (radial, tangential, curvature, swim) per eye (2, 4):
+    #: ones for the datasheet unit; a drawn unit's from ``[tolerance] optics_scale_sd``
+    optics_scales: tuple = ((1.0, 1.0, 1.0, 1.0), (1.0, 1.0, 1.0, 1.0))
 
     def draw_unit(self, seed: int, unit: int = 0, tolerance=None) -> "HeadsetProfile":
         """Unit ``unit`` drawn for seed ``seed`` from the ``[tolerance]`` section (or ``tolerance``):
@@ -166,7 +172,10 @@ class HeadsetProfile:
         if tol is None:
             raise InputError("has no [tolerance] section, which drawing headset units needs (see "
                              "data/headsets/hololens1.toml)", source=self.source or None, field="tolerance")
-        return replace(self, name=f"{self.name}#unit{int(unit)}", **draw_departures(tol, seed, unit))
+        from arcal.population import draw_optics_scales
+
+        return replace(self, name=f"{self.name}#unit{int(unit)}", **draw_departures(tol, seed, unit),
+                       optics_scales=draw_optics_scales(tol, seed, unit))
 
     def as_dict(self) -> dict:
         """What truth.json records of the unit (rebuilt by :func:`headset_from_dict`; no tolerance)."""
@@ -175,7 +184,35 @@ class HeadsetProfile:
                 "separation_m": self.separation_m, "distance_scale": self.distance_scale,
                 "pitch_scale": self.pitch_scale, "separation_offset_m": self.separation_offset_m,
                 "offsets_m": [list(map(float, o)) for o in self.offsets_m],
-                "rotations_rad": [list(map(float, o)) for o in self.rotations_rad], "source": self.source}
+                "rotations_rad": [list(map(float, o)) for o in self.rotations_rad], "source": self.source,
+                "optics_spec": self.optics_spec, "optics_scales": [list(map(float, o)) for o in self.optics_scales],
+                "optics": (None if self.optics_spec is None else
+                           {e: s.optics.as_dict() if s.optics is not None else None
+                            for e, s in zip(("left", "right"), self.true_display().screens)})}
+
+    def design_eye_points_m(self) -> np.ndarray:
+        """(2, 3) each eye's design eye point (headset frame): in front of its nominal screen's centre,
+        at the headset origin's depth; the reference of the optics' pupil swim."""
+        nom = self.nominal_display()
+        return np.array([[s.center_m[0], 0.0, 0.0] for s in nom.screens])
+
+    def eye_optics(self, eye_index: int, screen):
+        """This unit's :class:`arcal.optics.ImageOptics` of one eye (0 left, 1 right) on ``screen``, or None."""
+        if self.optics_spec is None:
+            return None
+        from arcal.optics import optics_from_profile
+
+        spec = self.optics_spec
+        sc = self.optics_scales[eye_index]
+        ref = self.design_eye_points_m()[0]  # the left eye's terms; the right eye is their mirror image
+        left = screen if eye_index == 0 else _mirror_screen(screen)
+        o = optics_from_profile(left, radial=np.multiply(spec["radial"], sc[0]),
+                                tangential=np.multiply(spec["tangential"], sc[1]), center=spec["center"],
+                                field_curvature_m=spec["field_curvature_m"] * sc[2],
+                                swim_center_per_m=np.multiply(spec["swim_center_per_m"], sc[3]),
+                                swim_shift_px_per_m=np.multiply(spec["swim_shift_px_per_m"], sc[3]),
+                                eye_reference_m=ref)
+        return o if eye_index == 0 else o.mirrored()
 
     def nominal_display(self) -> Display:
         """The datasheet display: two screens facing the viewer at the nominal distance."""
@@ -192,7 +229,10 @@ class HeadsetProfile:
         for i, sx in enumerate((-1.0, 1.0)):
             c = np.array([sx * sep / 2, 0.0, -d]) + self.offsets_m[i]
             R = euler(*self.rotations_rad[i]) @ np.diag([1.0, -1.0, -1.0])
-            screens.append(VirtualScreen(c, R, self.width_px, self.height_px, pitch))
+            plane = VirtualScreen(c, R, self.width_px, self.height_px, pitch)
+            optics = self.eye_optics(i, plane)
+            screens.append(plane if optics is None else
+                           VirtualScreen(c, R, self.width_px, self.height_px, pitch, optics))
         return Display(*screens)
 
 
@@ -229,6 +269,81 @@ class UserProfile:
                 "ipd_setting_stated": self.ipd_setting_stated, "source": self.source}
 
 
+def _mirror_screen(screen):
+    """The left-eye twin of a right screen, for expanding mirrored optics: only its pixel grid and
+    pitch matter to the expansion (the fields are in the screen's own normalised coordinates)."""
+    return VirtualScreen(screen.center_m * np.array([-1.0, 1.0, 1.0]), np.diag([1.0, -1.0, -1.0]), screen.width_px,
+                         screen.height_px, screen.pitch_m)
+
+
+#: the ``[optics]`` keys of a headset profile (docs/headsets.md "Optics")
+OPTICS_KEYS = ("kind", "radial", "tangential", "center", "field_curvature", "swim_center_per_mm",
+               "swim_shift_arcmin_per_mm")
+OPTICS_KINDS = ("waveguide", "birdbath", "vr-lens", "reflector", "plane")
+
+
+def read_optics_spec(table, source: str, *, arcmin_per_px: float) -> dict:
+    """A headset profile's ``[optics]`` table, checked: the physical terms :func:`arcal.optics.optics_from_profile`
+    takes (the left eye's), in SI units (the swim's shift from arcmin per mm to display px per metre
+    through ``arcmin_per_px``, the display's pixel at its centre)."""
+    r = _Reader(table, source, "optics.")
+    r.check_keys(OPTICS_KEYS)
+    kind = r.get("kind", str, "plane")
+    if kind not in OPTICS_KINDS:
+        raise InputError(f"unknown kind {kind!r} (known: {', '.join(OPTICS_KINDS)})", source=source, field="optics.kind")
+
+    def small(n, lim, name):
+        def parse(v):
+            a = np.array([_number(x) for x in _list(v)], float)
+            if a.shape != (n,) or not np.all(np.isfinite(a)) or np.abs(a).max(initial=0.0) > lim:
+                raise ValueError(f"must be {n} finite numbers of magnitude at most {lim:g}")
+            return a
+        return parse
+
+    def mat23(lim):
+        def parse(v):
+            rows = _list(v)
+            if len(rows) != 2:
+                raise ValueError("must be two rows [[x per x, per y, per z], [y per x, per y, per z]]")
+            a = np.array([small(3, lim, "")(row) for row in rows])
+            return a
+        return parse
+
+    curv = r.get("field_curvature", _length, 0.0)
+    if not (abs(curv) <= 1.0):
+        raise InputError("must be within +-1 m", source=source, field="optics.field_curvature")
+    spec = {"kind": kind,
+            "radial": r.get("radial", small(2, 1.0, "radial"), np.zeros(2)).tolist(),
+            "tangential": r.get("tangential", small(2, 0.2, "tangential"), np.zeros(2)).tolist(),
+            "center": r.get("center", small(2, 0.5, "center"), np.zeros(2)).tolist(),
+            "field_curvature_m": float(curv),
+            "swim_center_per_m": (r.get("swim_center_per_mm", mat23(0.05), np.zeros((2, 3))) * 1e3).tolist(),
+            "swim_shift_px_per_m": (r.get("swim_shift_arcmin_per_mm", mat23(20.0), np.zeros((2, 3)))
+                                    * 1e3 / arcmin_per_px).tolist()}
+    return spec
+
+
+def _optics_spec_from_dict(v, source, field):
+    """The optics spec as truth.json records it (:meth:`HeadsetProfile.as_dict`), checked for shape."""
+    if v is None:
+        return None
+    if not isinstance(v, dict):
+        raise InputError("must be an object or null", source=source or None, field=f"{field}.optics_spec")
+    try:
+        out = {"kind": str(v.get("kind", "plane"))}
+        for k, shape in (("radial", (2,)), ("tangential", (2,)), ("center", (2,)), ("swim_center_per_m", (2, 3)),
+                         ("swim_shift_px_per_m", (2, 3))):
+            a = np.asarray(v[k], float)
+            if a.shape != shape or not np.all(np.isfinite(a)):
+                raise ValueError(f"{k} must be finite, of shape {shape}")
+            out[k] = a.tolist()
+        out["field_curvature_m"] = float(v["field_curvature_m"])
+    except (KeyError, TypeError, ValueError) as exc:
+        raise InputError(f"is not a valid optics record ({exc})", source=source or None,
+                         field=f"{field}.optics_spec") from None
+    return out
+
+
 def headset_from_dict(d: dict, *, source: str = "", field: str = "headset_profile") -> HeadsetProfile:
     """A :class:`HeadsetProfile` (one unit) from :meth:`HeadsetProfile.as_dict` (truth.json), checked."""
     try:
@@ -253,11 +368,23 @@ def headset_from_dict(d: dict, *, source: str = "", field: str = "headset_profil
             pitch_scale=limits.SCALE_FACTOR.check(float(d["pitch_scale"]), source=source, field=f"{field}.pitch_scale"),
             separation_offset_m=limits.HEADSET_OFFSET_M.check(float(d["separation_offset_m"]), source=source,
                                                               field=f"{field}.separation_offset_m"),
-            offsets_m=tuple(offs), rotations_rad=tuple(rots), source=str(d.get("source", "")))
+            offsets_m=tuple(offs), rotations_rad=tuple(rots), source=str(d.get("source", "")),
+            optics_spec=_optics_spec_from_dict(d.get("optics_spec"), source, field),
+            optics_scales=_optics_scales(d.get("optics_scales", [[1.0] * 4] * 2), source, field))
     except KeyError as exc:
         raise InputError("is missing", source=source or None, field=f"{field}.{exc.args[0]}") from None
     except (TypeError, ValueError, IndexError) as exc:
         raise InputError(f"is not a valid value ({exc})", source=source or None, field=field) from None
+
+
+def _optics_scales(v, source, field):
+    try:
+        a = np.asarray(v, float)
+        if a.shape != (2, 4) or not np.all(np.isfinite(a)) or np.abs(a).max() > 10:
+            raise ValueError("must be 2 x 4 finite scales")
+    except (TypeError, ValueError) as exc:
+        raise InputError(f"is not valid ({exc})", source=source or None, field=f"{field}.optics_scales") from None
+    return tuple(tuple(map(float, row)) for row in a)
 
 
 def user_from_dict(d: dict, *, source: str = "", field: str = "user_profile") -> UserProfile:
@@ -314,6 +441,11 @@ class StationProfile:
     tracking_noise_m: float = 0.0
     #: the station camera's lens, OpenCV's (k1, k2, p1, p2, k3); zeros: a pinhole
     distortion: tuple = (0.0, 0.0, 0.0, 0.0, 0.0)
+    #: what a display view is: "charuco" (a photo of the ChArUco pattern the display shows) or
+    #: "maps" (a structured-light decoder's correspondence maps, North Star's PNG format), and the
+    #: decoder's noise per axis (display px)
+    display_views: str = "charuco"
+    map_noise_px: float = 0.3
 
     @property
     def K(self) -> np.ndarray:
@@ -323,7 +455,7 @@ class StationProfile:
 def load_headset(name_or_path: str) -> HeadsetProfile:
     p = resolve_profile(name_or_path, "headsets")
     r = _Reader(read_toml(p), str(p))
-    r.check_keys({"name", "description", "display", "tolerance"})
+    r.check_keys({"name", "description", "display", "tolerance", "optics"})
     d = r.sub("display", required=True)
     d.check_keys({"width_px", "height_px", "diagonal_fov", "distance", "separation", "actual"})
     a = d.sub("actual")
@@ -365,7 +497,24 @@ def load_headset(name_or_path: str) -> HeadsetProfile:
         rotations_rad=(offsets[0][1], offsets[1][1]),
         source=src,
         tolerance=_tolerance(r.t, src),
+        optics_spec=_optics(r, src, fov, d),
     )
+
+
+def _optics(r: _Reader, src: str, fov: float, d: _Reader):
+    if "optics" not in r.t:
+        return None
+    r.sub("optics")  # a table
+    W, H = int(d.t["width_px"]), int(d.t["height_px"])
+    # one display pixel at the centre, arcmin: the nominal screen's pitch over its distance
+    apx = math.degrees(2 * math.tan(fov / 2) / math.hypot(W, H)) * 60
+    spec = read_optics_spec(r.t["optics"], src, arcmin_per_px=apx)
+    return None if spec["kind"] == "plane" and not _any_term(spec) else spec
+
+
+def _any_term(spec) -> bool:
+    return any(np.any(np.asarray(spec[k])) for k in ("radial", "tangential", "field_curvature_m",
+                                                     "swim_center_per_m", "swim_shift_px_per_m"))
 
 
 def _tolerance(table: dict, source: str):
@@ -439,6 +588,13 @@ def load_station(name_or_path: str = "default") -> StationProfile:
     if not (0.0 <= rot_sd <= math.radians(0.5)):
         raise InputError(f"{math.degrees(rot_sd):g} deg (expected 0 to 0.5 deg)", source=src,
                          field="display_measurement.pose_rotation_sd")
+    views = dm.get("views", str, "charuco")
+    if views not in ("charuco", "maps"):
+        raise InputError(f"{views!r} (expected \"charuco\" or \"maps\")", source=src, field="display_measurement.views")
+    map_noise = dm.get("map_noise_px", _number, 0.3)
+    if not (0.0 <= map_noise <= 5.0):
+        raise InputError(f"{map_noise:g} px (expected 0 to 5 display px)", source=src,
+                         field="display_measurement.map_noise_px")
     seat = r.sub("seating")
     seat.check_keys({"eye_position_sd", "slip_sd"})
     seat_sd = tuple(float(x) for x in seat.get("eye_position_sd", _vector, np.zeros(3)))
@@ -479,5 +635,7 @@ def load_station(name_or_path: str = "default") -> StationProfile:
         pose_rotation_sd_rad=float(rot_sd),
         seating_sd_m=seat_sd,
         slip_sd_m=float(slip_sd),
+        display_views=views,
+        map_noise_px=float(map_noise),
         source=src,
     )

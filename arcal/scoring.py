@@ -39,7 +39,9 @@ def analytic_pixels(config, eye_points_m, cams: list[PinholeCamera], true_displa
     """Where each feature lands, per eye: physical (eye-camera px), displayed (display px of the
     renderer's screen) and displayed as the eye camera sees it on the true screen (camera px).
 
-    ``config`` is a :class:`arcal.modes.RenderConfig`. Returns ``phys_px (2, n, 2)``,
+    ``config`` is a :class:`arcal.modes.RenderConfig`. Both displays may carry optics
+    (:mod:`arcal.optics`): the renderer's pre-distorts through what it measured, and the eye camera
+    sees the true display through the true optics from where it is. Returns ``phys_px (2, n, 2)``,
     ``display_px (2, n, 2)``, ``overlay_px (2, n, 2)`` and ``on_display (2, n)`` (bool): a feature
     the display cannot show (it falls off the pixel grid) has NaN display and overlay pixels there.
     """
@@ -51,12 +53,16 @@ def analytic_pixels(config, eye_points_m, cams: list[PinholeCamera], true_displa
     on = np.empty((2, n), bool)
     for i, (e, cam) in enumerate(zip(EYES, cams)):
         phys[i] = cam.project(X)
-        q = project(config.display.screen(e).projection_3x4(eye_points_m[i]), X)
+        shown = config.display.screen(e)
+        # the renderer's pixel: its plane's pinhole, or through the optics it measured (the
+        # pre-distortion that makes the point appear in its direction from the eye point)
+        q = (project(shown.projection_3x4(eye_points_m[i]), X) if shown.optics is None else
+             shown.seen_pixel(eye_points_m[i], X, unconverged="nan"))
         scr = true_display.screen(e)
         on[i] = (q[:, 0] >= -0.5) & (q[:, 0] <= scr.width_px - 0.5) & (q[:, 1] >= -0.5) & (q[:, 1] <= scr.height_px - 0.5)
         q[~on[i]] = np.nan
         disp[i] = q
-        over[i] = cam.project(scr.pixel_to_point(q))
+        over[i] = cam.project(scr.seen_point(q, cam.position_m))  # the true display, through its true optics
     return phys, disp, over, on
 
 

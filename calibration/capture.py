@@ -64,16 +64,31 @@ class DisplayView:
     """One display view. The pose is the rig's (headset frame) or ``None`` where the rig has none;
     the sd fields are the rig's 1-sd uncertainty (``None``: not stated)."""
 
-    image: Path
+    image: Path | None
     eye: str
     camera_position_m: np.ndarray | None
     R_head_cam: np.ndarray | None
     camera_position_sd_m: float | None = None
     camera_rotation_sd_rad: float | None = None
+    #: a dense correspondence map instead of an image (calibration.display_maps): the two 16-bit PNGs
+    #: and which way the y map counts ("up" or "down")
+    map_x: Path | None = None
+    map_y: Path | None = None
+    map_y_axis: str | None = None
 
     @property
     def has_pose(self) -> bool:
         return self.camera_position_m is not None and self.R_head_cam is not None
+
+    @property
+    def is_map(self) -> bool:
+        return self.map_x is not None
+
+    @property
+    def name(self) -> str:
+        """The view's name in reports: its image's path, or its x map's, inside the capture."""
+        p = self.image if self.image is not None else self.map_x
+        return p.name if p is not None else "?"
 
 
 @dataclass(frozen=True)
@@ -90,6 +105,14 @@ class Capture:
     version: int = 1
     board: object = None  # targets.boards.Board: the intrinsics board of any kind
     manifest_path: Path | None = None
+    #: the display's physical width and height (m), where the manifest's [display] gives them (a
+    #: reference monitor): views without a pose are then placed by what they see
+    display_size_m: tuple[float, float] | None = None
+
+    @property
+    def eyes(self) -> tuple[str, ...]:
+        """The eyes the display views cover, in arcal's order (a capture may hold one eye's only)."""
+        return tuple(e for e in ("left", "right") if any(v.eye == e for v in self.display_views))
 
 
 def safe_relpath(folder: Path, rel, *, source: str, field: str) -> Path:
@@ -286,8 +309,23 @@ def _display_view(i, rec, folder, src, version):
     if (pos_sd is not None or rot_sd is not None) and pos is None:
         raise InputError("an uncertainty without a pose (give camera_position_m and camera_R_head_cam)", source=src,
                          field=f + (".camera_position_sd_m" if pos_sd is not None else ".camera_rotation_sd_deg"))
+    rot = None if rot_sd is None else math.radians(rot_sd)
+    if "map_x" in rec or "map_y" in rec:
+        if version < 2:
+            raise InputError("correspondence maps need manifest version 2", source=src, field=f + ".map_x")
+        if "image" in rec:
+            raise InputError("a view is an image or a pair of maps, not both", source=src, field=f + ".image")
+        for k in ("map_x", "map_y", "map_y_axis"):
+            if k not in rec:
+                raise InputError(f"a map view needs map_x, map_y and map_y_axis (\"up\" or \"down\"); {k} is missing",
+                                 source=src, field=f"{f}.{k}")
+        if rec["map_y_axis"] not in ("up", "down"):
+            raise InputError(f"must be \"up\" or \"down\", got {rec['map_y_axis']!r}", source=src, field=f + ".map_y_axis")
+        mx = safe_relpath(folder, rec.get("map_x"), source=src, field=f + ".map_x")
+        my = safe_relpath(folder, rec.get("map_y"), source=src, field=f + ".map_y")
+        return DisplayView(None, eye, pos, R, pos_sd, rot, mx, my, rec["map_y_axis"])
     image = safe_relpath(folder, rec.get("image"), source=src, field=f + ".image")
-    return DisplayView(image, eye, pos, R, pos_sd, None if rot_sd is None else math.radians(rot_sd))
+    return DisplayView(image, eye, pos, R, pos_sd, rot)
 
 
 def load_capture(folder, *, allow_missing_poses: bool = False) -> Capture:
@@ -331,11 +369,33 @@ def load_capture(folder, *, allow_missing_poses: bool = False) -> Capture:
     al = None
     if "alignments" in m:
         al = safe_relpath(folder, m["alignments"], source=src, field="alignments")
-    if views and (pattern is None or disp is None):
+    if any(not v.is_map for v in views) and (pattern is None or disp is None):
         raise InputError("display views need targets.display_pattern and display", source=src, field="targets")
+    if views and disp is None:
+        raise InputError("map views need [display] width_px and height_px (they scale the normalised maps)",
+                         source=src, field="display")
+    size_m = _display_size_m(d, src) if isinstance(d, dict) else None
     if intr and board is None:
         raise InputError("intrinsics images need targets.intrinsics_board", source=src, field="targets")
-    return Capture(folder, cam, disp, cboard, pattern, intr, views, al, m, version, board, mpath)
+    return Capture(folder, cam, disp, cboard, pattern, intr, views, al, m, version, board, mpath, size_m)
+
+
+def _display_size_m(d: dict, src: str):
+    """[display] width_m and height_m (both or neither), metres."""
+    has = [k in d for k in ("width_m", "height_m")]
+    if not any(has):
+        return None
+    if not all(has):
+        raise InputError("give both width_m and height_m, or neither", source=src,
+                         field="display." + ("height_m" if has[0] else "width_m"))
+    out = []
+    for k in ("width_m", "height_m"):
+        v = d[k]
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not (0.01 <= v <= 10.0):
+            raise InputError(f"must be a length from 0.01 to 10 m (a number of metres), got {v!r}", source=src,
+                             field=f"display.{k}")
+        out.append(float(v))
+    return tuple(out)
 
 
 def _manifest_object(capture: Capture, key: str):

@@ -66,6 +66,11 @@ class ScreenFit:
     intrinsics_distance_sd_m: float | None = None
     #: d(distance)/d(7 parameters), for the distance's covariance between the eyes
     distance_gradient: np.ndarray | None = None
+    #: per view: RMS residual (camera px) and the camera's position as fitted (the rig's, refined
+    #: within its stated sd), in the views' order
+    view_rms_px: tuple = ()
+    view_positions_m: tuple = ()
+    view_names: tuple = ()
 
     def as_dict(self) -> dict:
         s = self.screen
@@ -76,6 +81,11 @@ class ScreenFit:
                "condition_number": self.condition_number}
         if self.covariance is not None:
             out["screen_covariance"] = self.covariance
+        w, h = self.screen.size_m
+        out.update({"width_m": float(w), "height_m": float(h), "optics": "plane",
+                    "views": [{"name": n, "rms_px": r, "camera_position_m": p}
+                              for n, r, p in zip(self.view_names or [f"view {k}" for k in range(len(self.view_rms_px))],
+                                                 self.view_rms_px, self.view_positions_m)]})
         if self.intrinsics_sd is not None:
             out["intrinsics_share"] = {"center_sd_m": self.intrinsics_sd[:3], "rotation_sd_rad": self.intrinsics_sd[3:6],
                                        "log_pitch_sd": self.intrinsics_sd[6], "distance_sd_m": self.intrinsics_distance_sd_m}
@@ -299,11 +309,17 @@ def fit_screen(eye: str, views, model, display_px_by_id: np.ndarray, size_px, *,
         d_int_sd = math.sqrt(max(g[:7] @ term @ g[:7], 0.0))
     d_sd = math.sqrt(max(g @ cov @ g + (d_int_sd or 0.0) ** 2, 0.0))
     screen = VirtualScreen(c, R, int(W), int(H), pitch)
+    view_rms, view_pos, k = [], [], 0
+    for j, (ids, *_rest) in enumerate(obs):
+        m = 2 * len(ids)
+        view_rms.append(float(np.sqrt(np.mean(fun_px[k:k + m] ** 2) * 2)))
+        k += m
+        view_pos.append(obs[j][3] + (sol.x[7 + 6 * j + 3:7 + 6 * j + 6] if with_poses else 0.0))
     # the screen's covariance about the solution: the rotation vector's perturbation applied before R
     # (for the small seed correction x[3:6], left-multiplying is its first-order equivalent)
     return ScreenFit(eye, screen, dist(sol.x[:7]), d_sd, np.sqrt(np.diag(cov7)[:3]), pitch * math.sqrt(cov7[6, 6]),
                      float(np.sqrt(np.mean(fun_px.reshape(-1, 2) ** 2) * 2)), len(views), int(n // 2), cond,
-                     cov7, S, S_sd, d_int_sd, g[:7].copy())
+                     cov7, S, S_sd, d_int_sd, g[:7].copy(), tuple(view_rms), tuple(view_pos))
 
 
 @dataclass(frozen=True)
@@ -384,5 +400,8 @@ def measure_display(capture, model, *, progress=None, propagate_intrinsics: bool
         per_eye[v.eye].append((det.ids, det.corners_px, v.R_head_cam, v.camera_position_m, v.camera_position_sd_m,
                                v.camera_rotation_sd_rad))
     Sig = intrinsics_covariance(model) if propagate_intrinsics else None
-    fits = [fit_screen(e, per_eye[e], model, by_id, capture.display_size_px, intrinsics_cov=Sig) for e in EYES]
+    from dataclasses import replace
+
+    fits = [replace(fit_screen(e, per_eye[e], model, by_id, capture.display_size_px, intrinsics_cov=Sig),
+                    view_names=tuple(v.name for v in capture.display_views if v.eye == e)) for e in EYES]
     return DisplayMeasurement(*fits, intrinsics_cov=Sig, detections=tuple(dets))

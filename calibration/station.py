@@ -163,8 +163,9 @@ class DisplayResult:
         return None if self.measurement is None else self.measurement.detections
 
     def fit(self, eye: str):
-        """The measured screen fit of ``eye`` (:class:`calibration.display.ScreenFit`: distance, sd,
-        residuals), where measured in this process."""
+        """The measured screen fit of ``eye`` (:class:`calibration.display.ScreenFit` or
+        :class:`calibration.display_optics.OpticsFit`: distance, sd, residuals), where measured in
+        this process."""
         return None if self.measurement is None else getattr(self.measurement, eye)
 
     def record(self, *, inputs: dict) -> dict:
@@ -176,15 +177,19 @@ class DisplayResult:
         return display_record(self.measurement.as_dict(), inputs=inputs)
 
 
-def display_stage(cap, camera_model, *, progress=None, detections=None, path=None) -> DisplayResult:
-    """The display measured through the calibrated station camera (:func:`calibration.display.measure_display`).
-    ``path``: where its display.json will be written (calibration.json's ``display_source``)."""
-    from calibration.display import measure_display
+def display_stage(cap, camera_model, *, progress=None, detections=None, path=None, optics: str = "plane") -> DisplayResult:
+    """The display measured through the calibrated station camera with the display model ``optics``
+    (:func:`calibration.display_models.measure_display_models`: ``plane`` on ChArUco photos is
+    :func:`calibration.display.measure_display`). ``path``: where its display.json will be written
+    (calibration.json's ``display_source``). A capture of one eye gives that eye's screen alone
+    (``display`` None)."""
+    from calibration.display_models import measure_display_models
 
-    meas = measure_display(cap, camera_model, progress=progress, detections=detections)
-    fits = {"left": meas.left, "right": meas.right}
-    return DisplayResult(meas.display, frozen_map({e: meas.display.screen(e) for e in EYES}), frozen_map(fits),
-                         meas.cross_covariance if meas.intrinsics_cov is not None else None,
+    meas = measure_display_models(cap, camera_model, optics=optics, progress=progress, detections=detections)
+    fits = {e: meas.fits[e] for e in meas.eyes}
+    display = meas.display if len(fits) == 2 else None
+    cross = meas.cross_covariance if meas.plane_measurement is not None and meas.intrinsics_cov is not None else None
+    return DisplayResult(display, frozen_map({e: f.screen for e, f in fits.items()}), frozen_map(fits), cross,
                          frozen_map({"kind": "display.json", "path": str(path)}) if path is not None else None, meas)
 
 

@@ -55,6 +55,36 @@ def textured_quad(image, width_m: float, height_m: float, *, emissive: bool = Tr
     return pyrender.Mesh([prim])
 
 
+def textured_grid(image, vertices_m, *, red_only: bool = False):
+    """A pyrender mesh of a grid of vertices (gh, gw, 3: any surface, e.g. a display's image seen
+    through its optics) textured with ``image`` spread over it: vertex (i, j) takes the image's
+    point at fraction (j / (gw - 1), i / (gh - 1)) of its width and height. ``red_only`` as
+    :func:`textured_quad`. Between vertices the surface is flat and the texture affine (two
+    triangles a cell): a grid fine against the surface's curvature renders it within the error
+    its caller measures."""
+    import pyrender
+
+    img = np.asarray(image)
+    if red_only:
+        channels = "R"
+    else:
+        channels = "RGB"
+        if img.ndim == 2:
+            img = np.repeat(img[..., None], 3, axis=2)
+    V = np.asarray(vertices_m, float)
+    gh, gw = V.shape[:2]
+    jj, ii = np.meshgrid(np.arange(gw), np.arange(gh))
+    uv = np.column_stack([(jj / (gw - 1)).ravel(), (1.0 - ii / (gh - 1)).ravel()])  # first row at t = 1
+    idx = (ii * gw + jj)[:-1, :-1].ravel()
+    faces = np.concatenate([np.column_stack([idx, idx + 1, idx + gw + 1]), np.column_stack([idx, idx + gw + 1, idx + gw])])
+    tex = pyrender.Texture(source=img, source_channels=channels,
+                           sampler=pyrender.Sampler(magFilter=0x2601, minFilter=0x2703))
+    mat = pyrender.MetallicRoughnessMaterial(baseColorTexture=tex, doubleSided=True, metallicFactor=0.0,
+                                             roughnessFactor=1.0)
+    prim = pyrender.Primitive(positions=V.reshape(-1, 3), indices=faces, texcoord_0=uv, material=mat, mode=4)
+    return pyrender.Mesh([prim])
+
+
 def card_meshes(card):
     """pyrender meshes of a :class:`targets.card.CardTarget` and their poses in the card frame:
     ``[(mesh, T_card_part), ...]`` (the textured face, then the dots)."""

@@ -40,7 +40,7 @@ from rendering.cameras import MatrixCamera, gl_projection_from_K
 from rendering.context import get_renderer, pose_gl_from_cv
 from calibration.alignments import write_alignments_csv
 from calibration.capture import write_manifest_json
-from rendering.scene import new_scene, textured_quad
+from rendering.scene import new_scene, textured_grid, textured_quad
 from simulation.users import station_alignments
 from targets.charuco import CharucoBoard, DisplayPattern
 
@@ -154,6 +154,31 @@ def _quad_pose_for_screen(screen) -> np.ndarray:
     return T
 
 
+#: vertices across the longer side of a display seen through its optics (the textured grid's
+#: piecewise-flat error at this spacing is measured in tests/test_display_optics.py)
+OPTICS_GRID = 97
+
+
+def optics_surface_m(screen, eye_m, n: int = OPTICS_GRID) -> np.ndarray:
+    """(gh, gw, 3): the display's outer pixel edges and a grid between them as an eye at ``eye_m``
+    sees them through the screen's optics (:meth:`arcal.display.VirtualScreen.seen_point`)."""
+    W, H = screen.width_px, screen.height_px
+    gw = n if W >= H else max(3, int(round(n * W / H)))
+    gh = n if H > W else max(3, int(round(n * H / W)))
+    q = np.stack(np.meshgrid(np.linspace(-0.5, W - 0.5, gw), np.linspace(-0.5, H - 0.5, gh)), -1)
+    return screen.seen_point(q, np.asarray(eye_m, float))
+
+
+def _map_view(scr, station, R, pos, rng, tmp, name):
+    """Write one display view as North Star's pair of 16-bit maps (simulation.maps)."""
+    from calibration.display_maps import write_map_pair
+    from simulation.maps import simulate_map
+
+    q = simulate_map(scr, station.K, station.distortion, (station.camera_width_px, station.camera_height_px), R, pos,
+                     noise_display_px=station.map_noise_px, rng=rng)
+    write_map_pair(tmp / f"{name}_x.png", tmp / f"{name}_y.png", q, (scr.width_px, scr.height_px), "down")
+
+
 def simulate_station(headset: HeadsetProfile, user: UserProfile, station: StationProfile, out_dir, *,
                      seed: int = 0, force: bool = False, quiet: bool = False,
                      png_compress_level: int = PNG_COMPRESS_LEVEL, on_intrinsics=None) -> dict:
@@ -192,7 +217,8 @@ def simulate_station(headset: HeadsetProfile, user: UserProfile, station: Statio
         "device": {"ipd_setting_m": user_spaam.ipd_setting_m, "ipd_setting_sd_m": device_ipd_setting_sd_m(headset)},
         "camera": {"width_px": W, "height_px": H},
         "display": {"width_px": headset.width_px, "height_px": headset.height_px},
-        "targets": {"intrinsics_board": board.as_dict(), "display_pattern": pattern.as_dict()},
+        "targets": {"intrinsics_board": board.as_dict(),
+                    **({"display_pattern": pattern.as_dict()} if station.display_views == "charuco" else {})},
         "intrinsics": [], "display_views": [], "alignments": "alignments.csv",
     }
     with atomic_output_dir(out_dir, force=force) as tmp, render_worker("station-io") as io_pool:
@@ -246,11 +272,15 @@ def simulate_station(headset: HeadsetProfile, user: UserProfile, station: Statio
         true_views = []
         nominal = headset.nominal_display()
         k = 0
+        maps = station.display_views == "maps"
+        if maps:
+            manifest["version"] = 2  # correspondence maps are a version-2 view
         for eye in EYES:
             scr = display.screen(eye)
             dscene = new_scene((0.0, 0.0, 0.0))
-            dscene.add(textured_quad(pattern_img, scr.width_px * scr.pitch_m, scr.height_px * scr.pitch_m, red_only=True),
-                       pose=_quad_pose_for_screen(scr))
+            if scr.optics is None and not maps:
+                dscene.add(textured_quad(pattern_img, scr.width_px * scr.pitch_m, scr.height_px * scr.pitch_m,
+                                         red_only=True), pose=_quad_pose_for_screen(scr))
             eye_point = np.array([nominal.screen(eye).center_m[0], 0.0, 0.0])
             for j, offset in enumerate(station.eyebox_positions_m):
                 k += 1
@@ -259,20 +289,32 @@ def simulate_station(headset: HeadsetProfile, user: UserProfile, station: Statio
                 # the true pose: rolled about the camera axis (the pattern is not grid-aligned) ...
                 roll = rng.uniform(-station.camera_roll_rad, station.camera_roll_rad)
                 R_true = R_HEAD_CAM_FORWARD @ Rotation.from_rotvec([0.0, 0.0, roll]).as_matrix()
-                node = dscene.add(cam, pose=pose_gl_from_cv(R_true, pos))
-                raw = renderer.render_red(dscene, node, size_px=(Wr, Hr))
-                dscene.remove_node(node)
-                name = f"display/{eye}_{j:02d}.png"
-                writes.append(io_pool.submit(_distorted_saved, lens, raw, tmp / name, png_compress_level))
+                if maps:  # the decoder's maps, ray by ray through the lens and the optics
+                    name = f"display/{eye}_{j:02d}"
+                    _map_view(scr, station, R_true, pos, rng, tmp, name)
+                else:
+                    surface = None
+                    if scr.optics is not None:  # the image as this camera position sees it
+                        surface = dscene.add(textured_grid(pattern_img, optics_surface_m(scr, pos), red_only=True))
+                    node = dscene.add(cam, pose=pose_gl_from_cv(R_true, pos))
+                    raw = renderer.render_red(dscene, node, size_px=(Wr, Hr))
+                    dscene.remove_node(node)
+                    if surface is not None:
+                        dscene.remove_node(surface)
+                    name = f"display/{eye}_{j:02d}.png"
+                    writes.append(io_pool.submit(_distorted_saved, lens, raw, tmp / name, png_compress_level))
                 # ... and the pose the rig reports: off by its stated uncertainty
                 R_rep = R_true @ Rotation.from_rotvec(rng.normal(0.0, station.pose_rotation_sd_rad, 3)).as_matrix()
                 pos_rep = pos + rng.normal(0.0, station.pose_position_sd_m, 3)
-                view = {"image": name, "eye": eye, "camera_position_m": pos_rep, "camera_R_head_cam": R_rep}
+                view = ({"map_x": name + "_x.png", "map_y": name + "_y.png", "map_y_axis": "down"} if maps else
+                        {"image": name})
+                view.update({"eye": eye, "camera_position_m": pos_rep, "camera_R_head_cam": R_rep})
                 if station.pose_position_sd_m > 0 or station.pose_rotation_sd_rad > 0:
                     view["camera_position_sd_m"] = station.pose_position_sd_m
                     view["camera_rotation_sd_deg"] = float(np.degrees(station.pose_rotation_sd_rad))
                 manifest["display_views"].append(view)
-                true_views.append({"image": name, "camera_position_m": pos, "camera_R_head_cam": R_true})
+                true_views.append({("map_x" if maps else "image"): view.get("map_x", name), "camera_position_m": pos,
+                                   "camera_R_head_cam": R_true})
         # 3. SPAAM alignments of the simulated user
         rows = station_alignments(user_spaam, display, station, rng)
         write_alignments_csv(tmp / "alignments.csv", rows)
@@ -290,6 +332,8 @@ def simulate_station(headset: HeadsetProfile, user: UserProfile, station: Statio
                        "eyes_origin_in_headset_m": list(map(float, user_spaam.eye_position_m)),
                        "eyes_origin_in_headset_at_use_m": list(map(float, user_use.eye_position_m)),
                        "slip_m": list(map(float, np.subtract(user_use.eye_position_m, user_spaam.eye_position_m)))},
+            "optics": {e: (display.screen(e).optics.as_dict() if display.screen(e).optics is not None else None)
+                       for e in EYES},
             "unit": {"distance_scale": headset.distance_scale, "pitch_scale": headset.pitch_scale,
                      "separation_offset_m": headset.separation_offset_m, "offsets_m": headset.offsets_m,
                      "rotations_rad": headset.rotations_rad},

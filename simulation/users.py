@@ -1,7 +1,8 @@
 """Simulated SPAAM users (pure geometry, no rendering): what a user with a given eye would align.
 
-A user aligning physical point X while fixating F sees X through the screen at the point where the
-line from the no-parallax point N(theta(F)) to X meets the screen; the click lands there plus
+A user aligning physical point X while fixating F sees X through the screen at the display pixel
+seen in the direction from the no-parallax point N(theta(F)) to X (where that line meets the screen,
+or through the display's optics where it has them: :meth:`arcal.display.VirtualScreen.seen_pixel`); the click lands there plus
 Gaussian noise (per axis, pixels). Fixating SPAAM is ``F = X``.
 """
 
@@ -42,7 +43,7 @@ def simulate_alignments(viewer: StereoViewer, display: Display, eye: str, X_m, r
     F = X if F_m is None else np.asarray(F_m, float)
     scr = display.screen(eye)
     _, N = viewer.gaze(F)
-    q = scr.point_to_pixel(scr.intersect(N[:, i], X)) + rng.normal(0.0, noise_px, size=(len(X), 2))
+    q = scr.seen_pixel(N[:, i], X) + rng.normal(0.0, noise_px, size=(len(X), 2))
     ok = (q[:, 0] >= 0) & (q[:, 0] <= scr.width_px - 1) & (q[:, 1] >= 0) & (q[:, 1] <= scr.height_px - 1)
     return Alignments(q[ok], X[ok], F[ok])
 
@@ -75,7 +76,7 @@ def station_alignments(user, display, station, rng):
             E0 = viewer.static_points_m()[i]
             X = E0 + (S - E0) * (depths[k] / -(S - E0)[2])
             _, N = viewer.gaze(X)
-            q = scr.point_to_pixel(scr.intersect(N[i], X)) + rng.normal(0.0, station.alignment_noise_px, 2)
+            q = scr.seen_pixel(N[i], X) + rng.normal(0.0, station.alignment_noise_px, 2)
             if not (0 <= q[0] <= scr.width_px - 1 and 0 <= q[1] <= scr.height_px - 1):
                 continue
             # the point as the tracker reports it: off by its noise (the user aligned the true point)

@@ -69,6 +69,10 @@ def register(sub):
     d.add_argument("captures", help="station capture folder (manifest.toml, or manifest.json of version 1)")
     d.add_argument("--camera", required=True, help="the station camera's .cameramodel")
     d.add_argument("--out", required=True, help="display.json to write")
+    d.add_argument("--optics", default="plane", choices=("plane", "distorted", "eye-dependent", "auto"),
+                   help="the display model: a plane (default); a distorted, curved image fixed in 3-D; one that also "
+                        "moves with the eye (pupil swim); or auto: chosen by held-out views (three or more eyebox "
+                        "positions) or a penalised criterion, with the reason (docs/calibration.md)")
     d.add_argument("--force", action="store_true", help="replace an existing output file")
     d.add_argument("--json", action="store_true", help="print the result as JSON")
     d.set_defaults(func=cmd_display)
@@ -354,34 +358,54 @@ def cmd_camera(args) -> int:
 
 
 def cmd_display(args) -> int:
+    import warnings
+
     from arcal.calfile import write_display
+    from arcal.errors import ArcalWarning
     from calibration.camera import load_cameramodel
     from calibration.capture import load_capture
     from calibration.station import display_stage
 
     check_can_write(args.out, force=args.force)
     model = load_cameramodel(args.camera)
-    cap = load_capture(args.captures)
+    cap = load_capture(args.captures, allow_missing_poses=True)
     if not cap.display_views:
-        raise InputError("lists no display views", source=str(cap.folder / "manifest.json"), field="display_views")
+        raise InputError("lists no display views", source=str(cap.manifest_path or cap.folder), field="display_views")
     if tuple(int(x) for x in model.imagersize()) != tuple(cap.camera_size_px):
         raise InputError(f"camera model is {tuple(model.imagersize())} px, the captures {cap.camera_size_px}",
                          source=str(args.camera), field="imagersize")
     try:
-        disp = display_stage(cap, model, progress=_progress, path=args.out)
+        disp = display_stage(cap, model, progress=_progress, path=args.out, optics=args.optics)
     except DegenerateError as exc:
-        raise InputError(str(exc), source=str(cap.folder)) from None
+        raise InputError(str(exc), source=str(cap.manifest_path or cap.folder)) from None
     finally:
         _done()
     out = disp.record(inputs=dict(captures=cap.folder, camera=args.camera))
     write_display(args.out, out, force=args.force)
-    rows = [[e, f"{disp.fit(e).distance_m:.4f}", f"{disp.fit(e).distance_sd_m * 1e3:.2f}",
-             f"{disp.fit(e).screen.pitch_m * 1e3:.5f}", tuple(np.round(disp.fit(e).screen.center_m * 1e3, 2)),
-             f"{disp.fit(e).rms_px:.3f}"] for e in EYES]
-    text = format_table(rows, ["eye", "d (m)", "sd (mm)", "pitch (mm)", "centre (mm)", "RMS (px)"])
-    text += (f"\ndisplay distance {disp.distance_m:.4f} m +- {disp.distance_sd_m * 1e3:.2f} mm (1 sd); screen centres "
-             f"{disp.display.center_separation_m * 1e3:.2f} mm apart\nwrote {args.out}")
-    return emit(out, args, text)
+    meas = disp.measurement
+    for w in meas.warnings:
+        warnings.warn(ArcalWarning(w))
+    rows = []
+    for e in meas.eyes:
+        f = disp.fit(e)
+        rec = out["eyes"][e]
+        rows.append([e, rec["optics"], f"{f.distance_m:.4f}", f"{f.distance_sd_m * 1e3:.2f}",
+                     f"{rec['width_m'] * 1e3:.1f} x {rec['height_m'] * 1e3:.1f}",
+                     tuple(np.round(f.screen.center_m * 1e3, 2)), f"{f.rms_px:.3f}"])
+    text = format_table(rows, ["eye", "optics", "d (m)", "sd (mm)", "image (mm)", "centre (mm)", "RMS (px)"])
+    vrows = [[e, v["name"], f"{v['rms_px']:.3f}", tuple(np.round(np.asarray(v["camera_position_m"]) * 1e3, 2)),
+              v.get("pose", "given")] for e in meas.eyes for v in out["eyes"][e]["views"]]
+    text += "\n\n" + format_table(vrows, ["eye", "view", "RMS (px)", "camera (mm)", "pose"])
+    for e, c in (meas.choice or {}).items():
+        if isinstance(c, dict) and c.get("reason"):
+            text += f"\n{e} eye: {c['reason']}"
+    if len(meas.eyes) == 2:
+        text += (f"\ndisplay distance {disp.distance_m:.4f} m +- {disp.distance_sd_m * 1e3:.2f} mm (1 sd); screen centres "
+                 f"{np.linalg.norm(disp.screens['right'].center_m - disp.screens['left'].center_m) * 1e3:.2f} mm apart")
+    else:
+        text += f"\nthe {meas.eyes[0]} eye only (the capture holds one eye's views)"
+    text += f"\nwrote {args.out}"
+    return emit({k: v for k, v in out.items() if k != "warnings"}, args, text)
 
 
 # -- SPAAM ----------------------------------------------------------------------------------------
