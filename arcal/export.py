@@ -171,6 +171,7 @@ def openxr_export(cal: dict) -> dict:
         rec["P"] = d["P"]
         rec["rotation_center_m"] = d["rotation_center_m"]
         rec["no_parallax_offset_m"] = d["no_parallax_offset_m"]
+        rec["optics"] = optics_export(d.get("screen"))
         eyes[e] = rec
     return {"eyes": eyes, "frame": "headset (docs/conventions.md): x right, y up, -z forward, metres",
             "view_space": "OpenXR view space: x right, y up, looking down -z; R(q)^T (X - position_m) = (x, y, z), "
@@ -200,10 +201,30 @@ def unity_export(cal: dict, *, znear_m: float = 0.05, zfar_m: float = 100.0) -> 
                    "transform_position_m": S_UNITY_HEAD @ np.asarray(rec["pose"]["position_m"]),
                    "transform_rotation_xyzw": _quat_xyzw(Ru),
                    "width_px": rec["width_px"], "height_px": rec["height_px"],
-                   "skew_residual_px": rec["skew_residual_px"], "representable": rec["representable"]}
+                   "skew_residual_px": rec["skew_residual_px"], "representable": rec["representable"],
+                   "optics": rec["optics"]}
     return {"eyes": eyes, "znear_m": znear_m, "zfar_m": zfar_m, "matrix_layout": "row-major: m[row][column]",
             "world": "Unity world = headset frame with z flipped (x right, y up, z forward)",
             "calibration": cal["source"], "warnings": xr["warnings"]}
+
+
+def optics_export(screen) -> dict | None:
+    """A calibrated screen's optics for an engine, or None for a plane: the model
+    (:meth:`arcal.optics.ImageOptics.as_dict`) and its warp mesh at the optics' reference eye point
+    with the mesh's derivative by the eye's position (:class:`arcal.optics.WarpMesh`): render the
+    eye's image with the pose and field of view above, then draw it through the mesh, each vertex at
+    display pixel ``vertices_px`` sampling the render at ``sample_px + d_sample_px_per_m @ (N -
+    eye_reference_m)`` (pixels of the render; N the frame's eye point). OpenXR and Unity take the
+    pose and field of view as they are; the mesh needs an engine's post-process pass (Unity: a
+    full-screen mesh in a command buffer; OpenXR: the application's own pass before it submits the
+    swapchain image), or a runtime that takes a distortion mesh."""
+    if screen is None or getattr(screen, "optics", None) is None:
+        return None
+    from arcal.optics import WarpMesh
+
+    mesh = WarpMesh.from_screen(screen)
+    return {"model": screen.optics.as_dict(), "warp_mesh": mesh.as_dict(),
+            "use": "per frame: sample_px + d_sample_px_per_m @ (N - eye_reference_m), bilinear between vertices"}
 
 
 def pose_fov_for_eye_points(screen: VirtualScreen, E) -> dict:

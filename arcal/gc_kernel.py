@@ -90,25 +90,33 @@ def _store_eye(views, projections, i, k, d0, d1, d2, T, At, Bt, AL, BE):  # prag
 
 
 @numba.njit(nogil=True, cache=True, fastmath=False, boundscheck=False, inline="always")
-def _store_gaze(views, projections, i, k, cv, sv, ch, sh, n0_m, T, At, Bt, AL, BE):  # pragma: no cover - compiled
+def _store_gaze(views, projections, i, k, cv, sv, ch, sh, n0_m, T, At, Bt, AL, BE, offs, off0):  # pragma: no cover - compiled
     """Frame ``i``, eye ``k`` from the cosines and sines of its gaze angles: ``N - C =
-    Ry(-theta_h) Rx(-theta_v) n0`` (Eq. 2), then both matrices (:func:`_store_eye`)."""
+    Ry(-theta_h) Rx(-theta_v) n0`` (Eq. 2), then both matrices (:func:`_store_eye`) and, where
+    ``offs`` has frames, the eye offset ``N - C + off0[k]`` (a display optics' warp input)."""
     x = n0_m[k, 0]
     y = n0_m[k, 1]
     z = n0_m[k, 2]
     y1 = cv * y + sv * z  # Rx(-tv)
     z1 = -sv * y + cv * z
-    _store_eye(views, projections, i, k, ch * x - sh * z1, y1, sh * x + ch * z1, T, At, Bt, AL, BE)  # Ry(-th)
+    d0 = ch * x - sh * z1  # Ry(-th)
+    d2 = sh * x + ch * z1
+    _store_eye(views, projections, i, k, d0, y1, d2, T, At, Bt, AL, BE)
+    if offs.shape[0] > 0:
+        offs[i, k, 0] = d0 + off0[k, 0]
+        offs[i, k, 1] = y1 + off0[k, 1]
+        offs[i, k, 2] = d2 + off0[k, 2]
 
 
 @numba.njit(nogil=True, cache=True, fastmath=False, boundscheck=False)
-def direction_gc_frames(gaze_dir, n0_m, T, At, Bt, AL, BE, views, projections, start, stop):  # pragma: no cover - compiled
+def direction_gc_frames(gaze_dir, n0_m, T, At, Bt, AL, BE, views, projections, start, stop, offs, off0):  # pragma: no cover - compiled
     """Fill frames ``start:stop`` of ``views`` and ``projections`` (n, 2, 16), row-major 4 x 4 per
     eye, from visual-axis directions ``gaze_dir`` (n, 2, 3), any length. ``n0_m`` (2, 3) each
     eye's straight-ahead ``N - C``; ``T`` (2, 32) the matrices at C in the output's dtype (view
     0-15, projection 16-31); ``At`` (2, 3), ``Bt`` (2, 3, 3) the view's translation at C and its
     change per metre of N; ``AL``, ``BE`` (2, 4) the projection's moving entries as
-    ``AL + BE t_m`` (:data:`arcal.gc_update.PROJECTION_FROM`). Returns ``stop``, or the index of the
+    ``AL + BE t_m`` (:data:`arcal.gc_update.PROJECTION_FROM`); ``offs`` (n, 2, 3) or (0, 2, 3): each
+    frame's eye offset ``N - C + off0`` where it has frames. Returns ``stop``, or the index of the
     first frame with a direction it refuses (frames before it are written, that one perhaps in
     part, later ones not)."""
     for i in range(np.uint64(start), np.uint64(stop)):  # unsigned: no negative-index wraparound checks
@@ -131,12 +139,12 @@ def direction_gc_frames(gaze_dir, n0_m, T, At, Bt, AL, BE, views, projections, s
             sv = -uy * ir
             ch = -uz * ih
             sh = ux * ih
-            _store_gaze(views, projections, i, k, cv, sv, ch, sh, n0_m, T, At, Bt, AL, BE)
+            _store_gaze(views, projections, i, k, cv, sv, ch, sh, n0_m, T, At, Bt, AL, BE, offs, off0)
     return np.int64(stop)
 
 
 @numba.njit(nogil=True, cache=True, fastmath=False, boundscheck=False)
-def affine_gc_frames(gaze_rad, n0_m, T, At, Bt, AL, BE, views, projections, start, stop):  # pragma: no cover - compiled
+def affine_gc_frames(gaze_rad, n0_m, T, At, Bt, AL, BE, views, projections, start, stop, offs, off0):  # pragma: no cover - compiled
     """:func:`direction_gc_frames` for gaze angles ``gaze_rad`` (n, 2, 2) ``[theta_h, theta_v]``
     per eye, checked by the caller: ``cos`` and ``sin`` of both per eye. Returns ``stop``."""
     for i in range(np.uint64(start), np.uint64(stop)):
@@ -147,5 +155,5 @@ def affine_gc_frames(gaze_rad, n0_m, T, At, Bt, AL, BE, views, projections, star
             sv = math.sin(tv)
             ch = math.cos(th)
             sh = math.sin(th)
-            _store_gaze(views, projections, i, k, cv, sv, ch, sh, n0_m, T, At, Bt, AL, BE)
+            _store_gaze(views, projections, i, k, cv, sv, ch, sh, n0_m, T, At, Bt, AL, BE, offs, off0)
     return np.int64(stop)

@@ -33,6 +33,7 @@ Conventions: :mod:`arcal.conventions`.
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -170,7 +171,7 @@ class GCUpdater:
 
     # -- many frames ------------------------------------------------------------------------------
     def update_batch(self, gaze_rad=None, *, gaze_dir=None, dtype=np.float32, out=None, threads: int = 2,
-                     engine: str = "auto"):
+                     engine: str = "auto", eye_offsets_out=None, eye_reference_m=None):
         """Many frames: the gaze of both eyes -> views, projections (n, 2, 4, 4).
 
         The gaze, one of (exactly one is given):
@@ -196,7 +197,11 @@ class GCUpdater:
         only in the order the 3-term sums of the moving entries are added (a few ulp of the
         entry's size; float32 output: at most one float32 ulp apart, almost always equal). Working
         memory beyond the outputs: none (compiled), a few chunks' temporaries (numpy), whatever n.
-        Non-contiguous ``out`` arrays take the screen methods' own path."""
+        Non-contiguous ``out`` arrays take the screen methods' own path.
+
+        ``eye_offsets_out`` (n, 2, 3), with ``eye_reference_m`` (2, 3): also each frame's eye point
+        N(theta) minus the reference, per eye (metres): the per-frame input of a display optics'
+        warp mesh (:class:`arcal.optics.WarpMesh`), written by the same pass."""
         if engine not in ("auto", "compiled", "numpy"):
             raise ArcalValueError(f"unknown engine {engine!r} (auto, compiled or numpy)")
         if (gaze_rad is None) == (gaze_dir is None):
@@ -229,12 +234,21 @@ class GCUpdater:
                       and Vs.flags.writeable and Ps.flags.writeable)
         if engine == "auto":
             engine = "compiled" if n >= COMPILED_MIN_FRAMES else "numpy"
+        offs, off0 = np.zeros((0, 2, 3), Vs.dtype), np.zeros((2, 3))
+        if eye_offsets_out is not None:
+            if eye_reference_m is None:
+                raise ArcalValueError("eye_offsets_out needs eye_reference_m (2, 3)")
+            offs = eye_offsets_out
+            if offs.shape != (n, 2, 3) or not offs.flags.c_contiguous or offs.dtype != Vs.dtype:
+                raise ArcalValueError(f"eye_offsets_out must be a contiguous ({n}, 2, 3) array of the views' dtype")
+            off0 = np.array([e["C"] for e in self._eyes]) - np.asarray(eye_reference_m, float).reshape(2, 3)
         if engine == "compiled" and contiguous and n:
             from arcal.gc_kernel import affine_gc_frames, direction_gc_frames
 
             kernel = direction_gc_frames if dirs else affine_gc_frames
             args = (np.ascontiguousarray(g), self._kernel_n0, self._kernel_T[Vs.dtype], *self._kernel_coef,
                     Vs.reshape(n, 2, 16), Ps.reshape(n, 2, 16))
+            kernel = functools.partial(_with_offsets, kernel, offs, off0)
             nt = max(1, min(int(threads), n // 1024 or 1))
             bounds = [t * n // nt for t in range(nt + 1)]
             if nt == 1:
@@ -247,6 +261,11 @@ class GCUpdater:
             if any(s != b for s, b in zip(stops, bounds[1:])):
                 raise ArcalValueError(_refused_direction(g))
             return Vs, Ps
+        if eye_offsets_out is not None:
+            Vr, Pr = self.update_batch(g if not dirs else None, gaze_dir=g if dirs else None, dtype=dtype, out=(Vs, Ps),
+                                       threads=threads, engine="numpy" if engine != "compiled" else engine)
+            self.eye_offsets(Vr, np.asarray(eye_reference_m, float).reshape(2, 3), out=offs)
+            return Vr, Pr
         bounds = list(range(0, n, CHUNK_FRAMES)) + [n]
         spans = list(zip(bounds[:-1], bounds[1:]))
         if threads > 1 and len(spans) > 1:
@@ -266,6 +285,24 @@ class GCUpdater:
             for a, b in spans:
                 self._fill(g, Vs, Ps, a, b, dirs)
         return Vs, Ps
+
+    def eye_offsets(self, views, reference_m, *, out=None) -> np.ndarray:
+        """Each frame's eye point minus ``reference_m`` (2, 3) per eye, (n, 2, 3) metres, from the
+        batch's views (n, 2, 4, 4): the per-frame input of a display optics' warp mesh
+        (:class:`arcal.optics.WarpMesh`). A view's translation is ``-M^T E`` (M the screen's GL axes),
+        so ``E = -M t``: nine multiply-adds per eye and frame, in the views' dtype (float32 views:
+        float32 rounding of the ~0.05 m eye point, some 1e-9 m). ``out``: an (n, 2, 3) array to fill."""
+        V = np.asarray(views)
+        if V.ndim != 4 or V.shape[1:] != (2, 4, 4):
+            raise ArcalValueError(f"views must have shape (n, 2, 4, 4), got {V.shape}")
+        ref = np.asarray(reference_m, float).reshape(2, 3)
+        res = np.empty((V.shape[0], 2, 3), V.dtype) if out is None else out
+        for k, e in enumerate(self._eyes):
+            t = np.ascontiguousarray(V[:, k, :3, 3].T)  # (3, n): one pass over the views
+            E = (-e["M"].astype(V.dtype)) @ t  # (3, n)
+            E -= ref[k].astype(V.dtype)[:, None]
+            res[:, k] = E.T
+        return res
 
     def _fill(self, g, Vs, Ps, a, b, dirs=False):
         if dirs:
@@ -309,6 +346,11 @@ class GCUpdater:
     def as_matrix(col_major16) -> np.ndarray:
         """16 column-major floats -> a (4, 4) array."""
         return np.array(col_major16, float).reshape(4, 4).T
+
+
+def _with_offsets(kernel, offs, off0, *args):
+    """A compiled kernel's call with the eye-offset outputs appended."""
+    return kernel(*args, offs, off0)
 
 
 def _direction_ok(ux, uy, uz):

@@ -33,7 +33,7 @@ import numpy as np
 
 from arcal.errors import ArcalValueError, DegenerateError
 
-__all__ = ["ImageOptics", "poly_terms", "monomials", "normalised_px", "optics_from_profile", "OPTICS_MODELS",
+__all__ = ["ImageOptics", "WarpMesh", "poly_terms", "monomials", "normalised_px", "optics_from_profile", "OPTICS_MODELS",
            "PLANE"]
 
 #: the display models, simplest first (``arcal calibrate display --optics``)
@@ -410,3 +410,66 @@ def check_plausible(optics: ImageOptics, screen, *, source: str | None = None, f
     if not np.all(np.isfinite(det)) or np.any(det < 0.2):
         raise InputError("the optics fold the display's pixel grid (the Jacobian's determinant falls to "
                          f"{np.nanmin(det):.3g}); real optics stay one-to-one", source=source, field=field)
+
+
+@dataclass(frozen=True, eq=False)
+class WarpMesh:
+    """One eye's pre-distortion as a mesh a renderer draws with: at the display pixels ``q_px``
+    (gy, gx, 2; the outer pixel edges and a grid between), the plane pixel ``F`` to sample from the
+    plane's off-axis render (:meth:`ImageOptics.apparent_px`): ``F0_px`` (gy, gx, 2) from the
+    reference eye point and its derivative by the eye's position ``dF_dE_px_per_m`` (gy, gx, 2, 3).
+    A frame's mesh is ``F0 + dF_dE (E - eye_reference_m)``, E the frame's eye point (the GC
+    update's N(theta)): one 3-vector per eye and frame (:meth:`arcal.gc_update.GCUpdater.eye_offsets`)
+    and a vertex shader's multiply-add. Between vertices a renderer interpolates bilinearly; the
+    mesh's error against the exact per-pixel inverse is measured by ``arcal bench`` (gc-optics-1e6)."""
+
+    q_px: np.ndarray
+    F0_px: np.ndarray
+    dF_dE_px_per_m: np.ndarray
+    eye_reference_m: np.ndarray
+    width_px: int
+    height_px: int
+
+    @classmethod
+    def from_screen(cls, screen, eye_reference_m=None, *, n: int = 65, step_m: float = 1e-3) -> "WarpMesh":
+        """The mesh of a screen with optics, ``n`` vertices along its longer side (derivative by
+        central differences of ``step_m``: exact for the swim, which is linear in the eye's position)."""
+        if screen.optics is None:
+            raise ArcalValueError("a warp mesh needs a screen with optics")
+        E0 = screen.optics.eye_reference_m if eye_reference_m is None else np.asarray(eye_reference_m, float)
+        W, H = screen.width_px, screen.height_px
+        gw = n if W >= H else max(3, int(round(n * W / H)))
+        gh = n if H > W else max(3, int(round(n * H / W)))
+        q = np.stack(np.meshgrid(np.linspace(-0.5, W - 0.5, gw), np.linspace(-0.5, H - 0.5, gh)), -1)
+        plane = screen.without_optics()
+        F0 = screen.optics.apparent_px(plane, q, E0)
+        dF = np.empty(q.shape + (3,))
+        for k in range(3):
+            e = np.zeros(3)
+            e[k] = step_m
+            dF[..., k] = (screen.optics.apparent_px(plane, q, E0 + e) - screen.optics.apparent_px(plane, q, E0 - e)) / (2 * step_m)
+        return cls(q, F0, dF, E0, W, H)
+
+    def warp(self, eye_offset_m) -> np.ndarray:
+        """The mesh's plane pixels (..., gy, gx, 2) for eye offsets (..., 3) from the reference."""
+        e = np.asarray(eye_offset_m, float)
+        return self.F0_px + np.einsum("yxab,...b->...yxa", self.dF_dE_px_per_m, e)
+
+    def sample(self, q_px, eye_offset_m) -> np.ndarray:
+        """Bilinear interpolation of the mesh at display pixels ``q_px`` (k, 2) for one eye offset (3,):
+        what a renderer drawing this mesh samples there."""
+        F = self.warp(eye_offset_m)
+        gh, gw = F.shape[:2]
+        q = np.asarray(q_px, float)
+        fx = (q[:, 0] + 0.5) / self.width_px * (gw - 1)
+        fy = (q[:, 1] + 0.5) / self.height_px * (gh - 1)
+        ix = np.clip(np.floor(fx).astype(int), 0, gw - 2)
+        iy = np.clip(np.floor(fy).astype(int), 0, gh - 2)
+        tx, ty = (fx - ix)[:, None], (fy - iy)[:, None]
+        return ((1 - ty) * ((1 - tx) * F[iy, ix] + tx * F[iy, ix + 1])
+                + ty * ((1 - tx) * F[iy + 1, ix] + tx * F[iy + 1, ix + 1]))
+
+    def as_dict(self) -> dict:
+        return {"vertices_px": self.q_px.tolist(), "sample_px": self.F0_px.tolist(),
+                "d_sample_px_per_m": self.dF_dE_px_per_m.tolist(), "eye_reference_m": self.eye_reference_m.tolist(),
+                "width_px": self.width_px, "height_px": self.height_px}

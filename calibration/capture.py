@@ -482,9 +482,13 @@ width_px = {cw}
 height_px = {ch}
 
 # One eye's display in display pixels (the pattern below is drawn in these pixels); 0 x 0: not given.
+# width_m / height_m: its physical size, where known (a reference monitor): views without a pose are
+# then placed by what the camera sees.
 [display]
 width_px = {dw}
 height_px = {dh}
+# width_m = 0.5313
+# height_m = 0.2989
 
 # The board the intrinsics images show (targets.boards: chessboard, charuco, circles, asymmetric-circles).
 [targets.intrinsics_board]
@@ -502,7 +506,8 @@ height_px = {dh}
 #   y up, z back: docs/conventions.md). camera_R_head_cam: the camera's axes (OpenCV: x right, y down,
 #   z forward) as the columns of a rotation in the headset frame; looking straight ahead it is
 #   [[1, 0, 0], [0, -1, 0], [0, 0, -1]]. Leave both out where the rig has no pose (the measurement
-#   must then find it from the images). Their 1-sd uncertainty, as the rig states it:
+#   finds it from the images: against the posed views' screen, or from [display] width_m, height_m).
+#   Their 1-sd uncertainty, as the rig states it:
 #   camera_position_sd_m (per axis, metres) and camera_rotation_sd_deg (about each axis, degrees).
 # [[display_views]]
 # image = "display/left_00.png"
@@ -511,6 +516,18 @@ height_px = {dh}
 # camera_R_head_cam = [[1, 0, 0], [0, -1, 0], [0, 0, -1]]
 # camera_position_sd_m = 0.0002
 # camera_rotation_sd_deg = 0.01
+#
+# A view may be a structured-light decoder's correspondence maps instead of a photo (North Star's
+# Gray-code format: two 16-bit PNGs of the camera's size, the display's x and y over [0, 1], value /
+# 65535, 0 = nothing decoded): map_x, map_y and map_y_axis = "up" or "down" instead of image.
+# How many: a distorted or eye-dependent display (--optics) wants views at several eyebox
+# positions, for example 3 x 3 across +-4 mm at two eye reliefs (data/stations/eyebox-grid.toml);
+# a plane needs two or more positions (the simulated station takes 5 per eye).
+# [[display_views]]
+# map_x = "display/left_00_x.png"
+# map_y = "display/left_00_y.png"
+# map_y_axis = "down"
+# eye = "left"
 '''
 
 

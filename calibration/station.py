@@ -536,6 +536,16 @@ def eye_stage(sessions: dict, display: DisplayResult | None, *, eye_model, model
     screens = dict(display.screens) if display is not None else {}
     sets = _pooled(sessions)
     eyes, warnings, reasons = {}, [], {}
+    # a display measured with its optics: each click is where the user saw the pixel, which the
+    # SPAAM models (planes and pinholes) take at the plane pixel it appears at from the optics'
+    # reference eye point (the eye's own offset from it is second order: the swim times the offset)
+    for eye, al in list(sets.items()):
+        scr = screens.get(eye)
+        if scr is not None and getattr(scr, "optics", None) is not None:
+            from dataclasses import replace as _replace
+
+            sets[eye] = _replace(al, q_px=scr.optics.apparent_px(scr.without_optics(), al.q_px, scr.optics.eye_reference_m))
+            screens[eye] = scr.without_optics()
     kind = (display.source or {}).get("kind") if display is not None else None
     for eye, al in sets.items():
         screen = screens.get(eye)

@@ -23,12 +23,43 @@ def display_to_camera_homography(screen: VirtualScreen, cam: PinholeCamera) -> n
     return plane_to_pixels_homography(origin, A[:, 0], A[:, 1], cam)
 
 
+#: the optics' inverse is computed every this many camera pixels and interpolated between
+OPTICS_STEP_PX = 4
+
+
 def overlay_in_camera(display_img, roi, screen: VirtualScreen, cam: PinholeCamera) -> np.ndarray:
     """The display pixels ``display_img`` (h, w, 3) uint8 of the box ``roi = (x0, y0, w, h)`` on the
-    true ``screen``, as ``cam`` sees them (H, W, 3) uint8 (bilinear, black outside)."""
+    true ``screen``, as ``cam`` sees them (H, W, 3) uint8 (bilinear, black outside): the plane's
+    exact homography, or through the screen's optics where it has them."""
     import cv2
 
     W, H = cam.size_px
+    if getattr(screen, "optics", None) is not None:
+        # through the true optics: each camera pixel's ray, the display pixel seen along it
+        # (VirtualScreen.seen_pixel), sampled from the display image (bilinear)
+        # exact every OPTICS_STEP_PX camera pixels, bicubic between (the map is smooth at that spacing)
+        step = OPTICS_STEP_PX
+        ys, xs = np.arange(-step, H + 2 * step, step, float), np.arange(-step, W + 2 * step, step, float)
+        v, u = np.meshgrid(ys, xs, indexing="ij")
+        rays = np.stack([u, v, np.ones_like(u)], -1) @ np.linalg.inv(cam.K).T @ cam.R_head_cam.T
+        qc = screen.seen_pixel(cam.position_m, cam.position_m + rays, unconverged="nan")
+        from scipy.interpolate import RectBivariateSpline
+
+        gy, gx = np.arange(H, dtype=float), np.arange(W, dtype=float)
+        bad = ~np.all(np.isfinite(qc), -1)
+        mx = RectBivariateSpline(ys, xs, np.where(bad, 0.0, qc[..., 0]))(gy, gx) - roi[0]
+        my = RectBivariateSpline(ys, xs, np.where(bad, 0.0, qc[..., 1]))(gy, gx) - roi[1]
+        if bad.any():  # no display light where the optics' inverse has no answer
+            from scipy.ndimage import binary_dilation
+
+            badc = binary_dilation(bad, np.ones((5, 5), bool))
+            iy = np.clip(np.rint((gy + step) / step).astype(int), 0, len(ys) - 1)
+            ix = np.clip(np.rint((gx + step) / step).astype(int), 0, len(xs) - 1)
+            mask = badc[iy][:, ix]
+            mx[mask] = -1e6
+            my[mask] = -1e6
+        mx, my = mx.astype(np.float32), my.astype(np.float32)
+        return cv2.remap(display_img, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
     T = np.array([[1.0, 0, roi[0]], [0, 1.0, roi[1]], [0, 0, 1.0]])
     Hm = display_to_camera_homography(screen, cam) @ T
     return cv2.warpPerspective(display_img, Hm, (W, H), flags=cv2.INTER_LINEAR, borderValue=0)

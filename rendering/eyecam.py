@@ -207,10 +207,47 @@ def render_display_images(card_scene: CardScene, config, eye_points_m, *, supers
     ``(None, None)`` where the target is off the display."""
     out = []
     for i, e in enumerate(EYES):
-        roi = display_roi(config.display.screen(e), eye_points_m[i], card_scene.corners_m())
+        scr = config.display.screen(e)
+        if scr.optics is not None:
+            out.append(_render_through_optics(card_scene, scr, eye_points_m[i], supersample))
+            continue
+        roi = display_roi(scr, eye_points_m[i], card_scene.corners_m())
         out.append((roi, None if roi is None else render_display_supersampled(
-            card_scene, config.display.screen(e), eye_points_m[i], roi, supersample=supersample)))
+            card_scene, scr, eye_points_m[i], roi, supersample=supersample)))
     return out
+
+
+def _render_through_optics(card_scene: CardScene, screen: VirtualScreen, eye_point_m, supersample: int):
+    """A renderer that knows the display's optics: the plane's off-axis render from the eye point,
+    pre-distorted per (supersampled) display pixel, so that each pixel shows what lies along the
+    direction it appears in (:meth:`arcal.optics.ImageOptics.apparent_px`). ``(roi, render)`` as
+    :func:`render_display_supersampled`, or ``(None, None)`` off the display."""
+    import cv2
+
+    E = np.asarray(eye_point_m, float)
+    s = int(supersample)
+    plane = screen.without_optics()
+    qc = screen.seen_pixel(E, card_scene.corners_m(), unconverged="nan")
+    if not np.all(np.isfinite(qc)):
+        return None, None
+    m = 4
+    x0, y0 = max(int(math.floor(qc[:, 0].min())) - m, 0), max(int(math.floor(qc[:, 1].min())) - m, 0)
+    x1 = min(int(math.ceil(qc[:, 0].max())) + m, screen.width_px - 1)
+    y1 = min(int(math.ceil(qc[:, 1].max())) + m, screen.height_px - 1)
+    if x1 < x0 or y1 < y0:
+        return None, None
+    roi = (x0, y0, x1 - x0 + 1, y1 - y0 + 1)
+    # the supersampled display pixels' centres, and the plane pixels they appear at
+    b, a = np.mgrid[0:roi[3] * s, 0:roi[2] * s].astype(np.float64)
+    q = np.stack([x0 - 0.5 + (a + 0.5) / s, y0 - 0.5 + (b + 0.5) / s], -1)
+    p = screen.optics.apparent_px(plane, q, E)
+    sx0, sy0 = int(math.floor(p[..., 0].min())) - 2, int(math.floor(p[..., 1].min())) - 2
+    sx1, sy1 = int(math.ceil(p[..., 0].max())) + 2, int(math.ceil(p[..., 1].max())) + 2
+    src_roi = (sx0, sy0, sx1 - sx0 + 1, sy1 - sy0 + 1)
+    src = render_display_supersampled(card_scene, plane, E, src_roi, supersample=s)
+    mx = ((p[..., 0] - (sx0 - 0.5)) * s - 0.5).astype(np.float32)
+    my = ((p[..., 1] - (sy0 - 0.5)) * s - 0.5).astype(np.float32)
+    return roi, cv2.remap(src, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
 
 
 def finish_eye_views(display_images, physical: PhysicalViews, cams, true_display, *, expected=None,

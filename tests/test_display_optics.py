@@ -366,3 +366,80 @@ def test_auto_chooses_by_held_out_views_and_says_why(reflector_capture, tmp_path
         assert c["method"] == "held-out" and c["chosen"] != "plane"
         assert "simplest within" in c["reason"]
         assert c["models"]["plane"]["heldout_rms_px"] > 3 * c["models"][c["chosen"]]["heldout_rms_px"]
+
+
+# -- rendering, scoring and the GC update through the optics ------------------------------------------
+
+def _northstar_configs():
+    from arcal.modes import RenderConfig
+    from arcal.profiles import load_user
+
+    h, u = load_headset("northstar"), load_user("average")
+    true, viewer = h.true_display(), u.viewer()
+    plane = type(true)(true.left.without_optics(), true.right.without_optics())
+    return h, true, viewer, {"optics": RenderConfig("calibrated", true, viewer, "gaze-contingent"),
+                             "plane": RenderConfig("calibrated", plane, viewer, "gaze-contingent")}
+
+
+def test_rendered_and_analytic_scorers_agree_through_strong_optics():
+    """A renderer that knows the true optics and eyes: both scorers find it aligned, and agree to the
+    issue's 0.1 px max, 0.02 px mean; the planes alone leave a misalignment both see alike."""
+    from arcal.pipeline.mode_scoring import evaluate
+
+    _, true, viewer, cfgs = _northstar_configs()
+    ev = evaluate(cfgs, true_viewer=viewer, true_display=true, depths_m=[0.5], rendered=True, quiet=True,
+                  pictures=False, draws=1)
+    by = {r["mode"]: r for r in ev.records}
+    for r in by.values():
+        assert r["scorer_disagreement_px"] <= 0.1 and r["scorer_disagreement_mean_px"] <= 0.02
+    assert by["optics"]["misalignment_left_arcmin"] < 1e-6
+    assert by["optics"]["rendered"]["misalignment_left_arcmin"] < 0.1
+    assert by["plane"]["misalignment_left_arcmin"] > 0.3
+
+
+def test_field_table_sees_the_optics_off_centre():
+    from arcal.pipeline.field_scoring import field_eyebox_rows
+
+    _, true, viewer, cfgs = _northstar_configs()
+    rows = {(r["mode"], r["correction"]): r for r in
+            field_eyebox_rows({"calibrated": cfgs["optics"]}, true_viewer=viewer, true_display=true, depths_m=[0.5],
+                              grid=(3, 3))}
+    assert rows[("calibrated", "optics")]["max_arcmin"] < 1e-6  # the true optics, the eye points moved with the eye
+    assert rows[("calibrated", "plane")]["median_arcmin"] > 20  # the reflector's distortion off the centre
+
+
+def test_gc_batch_writes_the_eye_offsets_and_the_mesh_follows_the_optics():
+    from arcal.eye import no_parallax_point
+    from arcal.gc_update import GCUpdater
+    from arcal.optics import WarpMesh, arcmin_per_px
+
+    h, true, viewer, _ = _northstar_configs()
+    g = GCUpdater(viewer, true)
+    rng = np.random.default_rng(11)
+    G = rng.uniform(-0.5, 0.5, (3000, 2, 2))
+    ref = h.design_eye_points_m()
+    for engine in ("compiled", "numpy"):
+        off = np.empty((3000, 2, 3))
+        V, _ = g.update_batch(G, dtype=np.float64, eye_offsets_out=off, eye_reference_m=ref, engine=engine)
+        idx = range(0, 3000, 101)
+        N = np.array([[no_parallax_point(viewer.centers_m[k], G[i, k, 0], G[i, k, 1], viewer.models[k], e)
+                       for k, e in enumerate(("left", "right"))] for i in idx])
+        assert np.abs(off[list(idx)] + ref - N).max() < 1e-15
+        assert np.abs(g.eye_offsets(V, ref) - off).max() < 1e-15
+    mesh = WarpMesh.from_screen(true.left, ref[0])
+    q = rng.uniform([0, 0], [true.left.width_px - 1, true.left.height_px - 1], (400, 2))
+    o = off[7, 0]
+    exact = true.left.optics.apparent_px(true.left.without_optics(), q, ref[0] + o)
+    err = np.linalg.norm(mesh.sample(q, o) - exact, axis=1) * arcmin_per_px(true.left)
+    assert err.max() < 1.0  # a 65-vertex mesh, bilinear: the bench reports its exact figures
+
+
+def test_export_carries_the_optics(tmp_path):
+    from arcal.export import optics_export
+
+    _, true, _, _ = _northstar_configs()
+    rec = optics_export(true.left)
+    assert rec["model"]["model"] == "eye-dependent"
+    mesh = rec["warp_mesh"]
+    assert np.asarray(mesh["sample_px"]).shape[-1] == 2 and np.asarray(mesh["d_sample_px_per_m"]).shape[-1] == 3
+    assert optics_export(true.left.without_optics()) is None

@@ -146,6 +146,20 @@ def cmd_demo(args) -> int:
     return emit({"out": args.out, "seconds": dt, **report}, args, text)
 
 
+def _field_table(report) -> str:
+    """The field and eyebox rows (arcal.pipeline.field_scoring) as a table, or nothing."""
+    rows = report.get("field_eyebox") or []
+    if not rows:
+        return ""
+    f = rows[0]
+    body = [[r["mode"], r["correction"], *(("-" if r[k] is None else f"{r[k]:.2f}")
+                                          for k in ("median_arcmin", "p95_arcmin", "max_arcmin")),
+             f"{r['n_scored']}/{r['n_targets']}"] for r in rows]
+    return (f"\n\nmonocular misalignment over the field ({f['grid'][0]} x {f['grid'][1]} targets per eye and depth) and "
+            f"the eyebox (3 x 3 across +-{f['eyebox_mm']:g} mm, the eye points moved with the eye; no tracker noise):\n"
+            + format_table(body, ["mode", "correction", "median (arcmin)", "p95", "max", "scored"]))
+
+
 def cmd_score(args) -> int:
     from arcal.pipeline.demo import run_score, run_score_photos
 
@@ -186,7 +200,8 @@ def cmd_score(args) -> int:
                        tuning_noise_arcmin=_tuning_noise(args), capture=args.capture, notes=notes)
     _pdf(args)
     dt = time.perf_counter() - t0
-    text = _print_results(report) + f"\n{report['summary']}\nwrote {args.out}/report.html, report.json in {dt:.1f} s"
+    text = _print_results(report) + _field_table(report)
+    text += f"\n{report['summary']}\nwrote {args.out}/report.html, report.json in {dt:.1f} s"
     return emit({"out": args.out, "seconds": dt, **report}, args, text)
 
 

@@ -151,6 +151,7 @@ def _gc_update(records, quick):
                         target_seconds=TARGETS[("gc-update", "batch")]))
     out = V32 = P32 = UB = None  # the 1e7 run below needs the memory
     _gc_1e7(records, quick, g, reference)
+    _gc_optics(records, quick)
 
 
 def _working_memory_mb(fn) -> float:
@@ -163,6 +164,59 @@ def _working_memory_mb(fn) -> float:
         return tracemalloc.get_traced_memory()[1] / 2 ** 20
     finally:
         tracemalloc.stop()
+
+
+def _gc_optics(records, quick):
+    """The GC update with the display's optics over 1e6 frames (``gc-optics-1e6``, northstar): the
+    plane-only batch (views and projections) against the same batch writing each frame's eye
+    offsets too, the warp mesh's per-frame input (``update_batch(eye_offsets_out=...)``), timed in the
+    same rounds; target: at most twice the plane-only time. The error: the 65-vertex warp mesh
+    (:class:`arcal.optics.WarpMesh`, bilinear between vertices, float32 eye offsets) against the
+    float64 per-pixel inverse of the optics at 300 display pixels of 200 of the frames, in arcmin."""
+    from arcal.gc_update import GCUpdater
+    from arcal.optics import WarpMesh, arcmin_per_px
+    from arcal.profiles import load_headset, load_user
+
+    h, u = load_headset("northstar"), load_user("average")
+    d, v = h.true_display(), u.viewer()
+    g = GCUpdater(v, d)
+    ref = h.design_eye_points_m()
+    meshes = [WarpMesh.from_screen(s, ref[i]) for i, s in enumerate(d.screens)]
+    n = 1_000_000
+    rng = np.random.default_rng(2)
+    th, tv = rng.uniform(-0.5, 0.5, (n, 2)), rng.uniform(-0.4, 0.4, (n, 2))
+    U = np.stack([np.sin(th) * np.cos(tv), -np.sin(tv), -np.cos(th) * np.cos(tv)], -1)
+    out = (np.ones((n, 2, 4, 4), np.float32), np.ones((n, 2, 4, 4), np.float32))
+    offsets = np.empty((n, 2, 3), np.float32)
+
+    def plane():
+        g.update_batch(gaze_dir=U, out=out)
+
+    def with_optics():
+        g.update_batch(gaze_dir=U, out=out, eye_offsets_out=offsets, eye_reference_m=ref)
+
+    plane()
+    with_optics()
+    ts = {"plane": [], "optics": []}
+    for _ in range(3 if quick else 7):
+        ts["plane"] += _times(plane, 1, warm=0)
+        ts["optics"] += _times(with_optics, 1, warm=0)
+    ratio = float(np.median(ts["optics"]) / np.median(ts["plane"]))
+    errs = []
+    qs = rng.uniform([0, 0], [d.left.width_px - 1, d.left.height_px - 1], (300, 2))
+    for k in np.linspace(0, n - 1, 200).astype(int):
+        for e, scr in enumerate(d.screens):
+            E = offsets[k, e].astype(np.float64) + ref[e]
+            exact = scr.optics.apparent_px(scr.without_optics(), qs, E)
+            errs.append(np.linalg.norm(meshes[e].sample(qs, offsets[k, e]) - exact, axis=1) * arcmin_per_px(scr, E))
+    errs = np.concatenate(errs)
+    t = np.asarray(ts["optics"])
+    records.append(_rec("gc-optics-1e6", "mesh-offsets", None, float(errs.max()),
+                        "arcmin (warp mesh vs float64 per-pixel inverse)", len(t), samples=t,
+                        target_seconds=2.0 * float(np.median(ts["plane"])), plane_only_seconds=float(np.median(ts["plane"])),
+                        plane_only_samples=ts["plane"], ratio_to_plane_only=ratio, ratio_target=2.0,
+                        error_median_arcmin=float(np.median(errs)), error_p99_arcmin=float(np.percentile(errs, 99)),
+                        mesh_vertices=list(meshes[0].q_px.shape[:2]), frames=n))
 
 
 def _gc_1e7(records, quick, g, reference):

@@ -74,6 +74,12 @@ def _score_into(folder: Path, *, headset, user, calibration, modes, depths_m, tr
                   seed=seed, rendered=rendered, quiet=quiet, on_analytic=plot_meanwhile if helper is not None else None)
     timings["scoring"] = time.perf_counter() - t0
     t0 = time.perf_counter()
+    from arcal.pipeline.field_scoring import field_eyebox_rows
+
+    field_rows = field_eyebox_rows(configs, true_viewer=user.viewer(), true_display=headset.true_display(),
+                                   depths_m=depths_m)
+    timings["field_eyebox"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
     setup = _setup_dict(headset, user, ipd_setting_m, tracker)
     from arcal.choose import choose_mode
 
@@ -90,7 +96,7 @@ def _score_into(folder: Path, *, headset, user, calibration, modes, depths_m, tr
         d = headset.distance_m
         viewer = StereoViewer.from_ipd(ipd_setting_m)
     choice = choose_mode(viewer, [[0.0, 0.0, -z] for z in depths_m], screen_distance_m=float(d))
-    extra = {**(extra or {}), "choice": choice.as_dict()}
+    extra = {**(extra or {}), "choice": choice.as_dict(), "field_eyebox": field_rows}
     timings["mode_choice"] = time.perf_counter() - t0
     if quality is not None:
         future = quality
