@@ -168,7 +168,7 @@ def _display_residuals(capture_path: Path, camera_path: Path, disp: dict, detect
             continue
         det = detections[k] if detections is not None else detect_charuco(
             read_image(v.image, expect_size_px=cap.camera_size_px), cap.display_pattern.board, source=str(v.image))
-        X = display.screen(v.eye).pixel_to_point(by_id[det.ids])
+        X = display.screen(v.eye).seen_point(by_id[det.ids], v.camera_position_m)  # through its optics, if any
         q = mrcal.project(np.ascontiguousarray((X - v.camera_position_m) @ v.R_head_cam), *model.intrinsics())
         out[v.eye]["points_px"].append(det.corners_px)
         out[v.eye]["residuals_px"].append(det.corners_px - q)
