@@ -51,9 +51,9 @@ SWIM_DEGREE = 3
 PRIOR = {"distortion_fraction": 0.15, "depth_fraction": 0.1, "swim_arcmin_per_mm": 10.0}
 #: an eye-offset direction the views span by less than this (m) is not measured
 MIN_SPREAD_M = 0.5e-3
-#: residuals beyond this many sd, and beyond OUTLIER_MIN_PX, are dropped as decoding errors (one
-#: pass): a decoder's bit error moves a correspondence by many pixels, while a model's misfit must
-#: stay in the residuals for its warning
+#: a residual departing from its neighbours' by this many sd, and by OUTLIER_MIN_PX, is dropped as
+#: a decoding error (one pass): a decoder's bit error moves one correspondence by many pixels,
+#: while a model's misfit is smooth and must stay in the residuals for its warning
 OUTLIER_SD = 5.0
 OUTLIER_MIN_PX = 2.0
 
@@ -621,16 +621,15 @@ def fit_display_model(eye: str, views, model, size_px, optics_model: str, *, phy
         held[6], prior_sd[6] = True, np.inf
     sigma = 1.0
     x, r, A = _lm(problem, x0, prior_sd, sigma, progress=progress, held=held)
-    # the noise scale, robustly (the median of 2-D residual norms is 1.1774 sd for Gaussian noise),
-    # then one pass dropping decoding errors, then the final fit
+    # decoding errors: a correspondence whose residual departs from its neighbours' (a model's misfit
+    # is smooth over the view, a decoder's error is not) by more than OUTLIER_SD robust sd and
+    # OUTLIER_MIN_PX; one pass, then the final fit
     res = r.reshape(-1, 2)
-    norms = np.linalg.norm(res, axis=1)
-    sigma_robust = float(np.median(norms)) / math.sqrt(2 * math.log(2)) or 1e-6
     dropped = 0
     k = 0
     for o in obs:
         n = len(o.q)
-        o.keep = norms[k:k + n] < max(OUTLIER_SD * sigma_robust, OUTLIER_MIN_PX)
+        o.keep = _isolated_outliers(o.p, res[k:k + n])
         dropped += int((~o.keep).sum())
         k += n
     sigma = float(np.sqrt(np.mean(r[np.concatenate([np.repeat(o.keep, 2) for o in obs])] ** 2))) or 1e-6
@@ -684,6 +683,22 @@ def fit_display_model(eye: str, views, model, size_px, optics_model: str, *, phy
     if dropped:
         fit.warnings.append(f"{eye} eye: {dropped} correspondences beyond {OUTLIER_SD:g} sd dropped as decoding errors")
     return fit
+
+
+def _isolated_outliers(cam_px, res_px, k: int = 8) -> np.ndarray:
+    """Keep-mask of one view's correspondences: False where the residual differs from the median of
+    its ``k`` nearest neighbours' (camera px) by more than OUTLIER_SD robust sd of those differences
+    and OUTLIER_MIN_PX."""
+    n = len(cam_px)
+    if n <= k + 1:
+        return np.ones(n, bool)
+    from scipy.spatial import cKDTree
+
+    _, idx = cKDTree(cam_px).query(cam_px, k + 1)
+    local = np.median(res_px[idx[:, 1:]], axis=1)
+    dev = np.linalg.norm(res_px - local, axis=1)
+    sigma = float(np.median(dev)) / math.sqrt(2 * math.log(2)) or 1e-9
+    return dev < max(OUTLIER_SD * sigma, OUTLIER_MIN_PX)
 
 
 def _coverage(obs) -> np.ndarray:
