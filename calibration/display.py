@@ -71,6 +71,8 @@ class ScreenFit:
     view_rms_px: tuple = ()
     view_positions_m: tuple = ()
     view_names: tuple = ()
+    #: per view "refined" (fitted within the rig's stated sd) or "given" (held as reported)
+    view_poses: tuple = ()
 
     def as_dict(self) -> dict:
         s = self.screen
@@ -83,9 +85,10 @@ class ScreenFit:
             out["screen_covariance"] = self.covariance
         w, h = self.screen.size_m
         out.update({"width_m": float(w), "height_m": float(h), "optics": "plane",
-                    "views": [{"name": n, "rms_px": r, "camera_position_m": p}
-                              for n, r, p in zip(self.view_names or [f"view {k}" for k in range(len(self.view_rms_px))],
-                                                 self.view_rms_px, self.view_positions_m)]})
+                    "views": [{"name": n, "rms_px": r, "camera_position_m": p, "pose": how}
+                              for n, r, p, how in zip(self.view_names or [f"view {k}" for k in range(len(self.view_rms_px))],
+                                                      self.view_rms_px, self.view_positions_m,
+                                                      self.view_poses or ["given"] * len(self.view_rms_px))]})
         if self.intrinsics_sd is not None:
             out["intrinsics_share"] = {"center_sd_m": self.intrinsics_sd[:3], "rotation_sd_rad": self.intrinsics_sd[3:6],
                                        "log_pitch_sd": self.intrinsics_sd[6], "distance_sd_m": self.intrinsics_distance_sd_m}
@@ -319,7 +322,8 @@ def fit_screen(eye: str, views, model, display_px_by_id: np.ndarray, size_px, *,
     # (for the small seed correction x[3:6], left-multiplying is its first-order equivalent)
     return ScreenFit(eye, screen, dist(sol.x[:7]), d_sd, np.sqrt(np.diag(cov7)[:3]), pitch * math.sqrt(cov7[6, 6]),
                      float(np.sqrt(np.mean(fun_px.reshape(-1, 2) ** 2) * 2)), len(views), int(n // 2), cond,
-                     cov7, S, S_sd, d_int_sd, g[:7].copy(), tuple(view_rms), tuple(view_pos))
+                     cov7, S, S_sd, d_int_sd, g[:7].copy(), tuple(view_rms), tuple(view_pos), (),
+                     tuple("refined" if with_poses and (p > 0 or r > 0) else "given" for p, r in stated))
 
 
 @dataclass(frozen=True)
