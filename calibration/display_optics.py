@@ -530,6 +530,17 @@ def fit_display_model(eye: str, views, model, size_px, optics_model: str, *, phy
     So the eye-dependent fit is the distorted fit's plane, distance and their uncertainty, with the
     optics and swim fitted about it.
     """
+    from threadpoolctl import threadpool_limits
+
+    # one BLAS thread: the normal equations are a few hundred wide, where a multithreaded BLAS gains
+    # little and, on a loaded machine, its spinning threads slowed the fit tenfold
+    with threadpool_limits(1, user_api="blas"):
+        return _fit_display_model(eye, views, model, size_px, optics_model, physical_size_m=physical_size_m,
+                                  eye_reference_m=eye_reference_m, progress=progress, _plane=_plane)
+
+
+def _fit_display_model(eye, views, model, size_px, optics_model, *, physical_size_m, eye_reference_m, progress,
+                       _plane):
     if optics_model == "eye-dependent" and _plane is None:
         base = fit_display_model(eye, views, model, size_px, "distorted", physical_size_m=physical_size_m,
                                  eye_reference_m=eye_reference_m, progress=progress)
