@@ -36,7 +36,7 @@ import numpy as np
 
 from arcal.display import VirtualScreen
 from arcal.errors import ArcalValueError, DegenerateError
-from arcal.optics import OPTICS_MODELS, ImageOptics, half_size_px, monomials, normalised_px, poly_terms
+from arcal.optics import OPTICS_MODELS, ImageOptics, monomials, poly_terms
 
 __all__ = ["OpticsFit", "fit_display_model", "DISTORTION_DEGREE", "DEPTH_DEGREE", "SWIM_DEGREE", "PRIOR"]
 
@@ -390,8 +390,6 @@ def _prior_rows(problem: _Problem, layout: _Layout, obs, pitch0, distance_m):
         o = obs[i]
         if o.prior_sd is not None:
             sd[j:j + 6] = o.prior_sd
-    if not layout.free_pitch:
-        sd[6] = 1e-9
     return sd
 
 
@@ -749,4 +747,4 @@ def _direction_sd_arcmin(problem, layout, x, cov, eye_ref, n_draws: int = 64) ->
     return float(np.sqrt(acc.mean() / n_draws)) * RAD_TO_ARCMIN
 
 
-__all__ += ["ViewResult", "half_size_px", "normalised_px"]
+__all__ += ["ViewResult"]
