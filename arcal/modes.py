@@ -443,6 +443,10 @@ def build_render_configs(modes, *, nominal: Display, true_viewer: StereoViewer, 
             notes = ("measured display", "SPAAM centres of rotation")
             residual = float(rng.normal(0.0, tuning_noise_arcmin)) if tuning_noise_arcmin else 0.0
             ipd_sd = (calibration.get("raw") or {}).get("ipd_sd_mm")
+            if (calibration.get("raw") or {}).get("near_field"):
+                # the wearer's near-field step set the IPD where it shows: no 2 m alignment at use
+                ipd_sd = None
+                notes = notes + ("IPD and eye points from the near-field step (no 2 m alignment)",)
             cfg = render_config(mode, viewer=calibrated_viewer(calibration), display=calibration["display"], true_viewer=true_viewer,
                                 true_display=true_display, tracker=tracker, notes=notes,
                                 calibration_distance_m=calibration_distance_m, tuning_residual_arcmin=residual,

@@ -58,7 +58,7 @@ from arcal.units import parse_angle_rad, parse_length_m
 
 __all__ = ["SEATING_SD_M", "UserDistribution", "ADULTS", "DrawnUser", "draw_user", "UnitTolerance", "read_tolerance",
            "TOLERANCE_KEYS", "draw_departures", "task_rng", "ipd_setting_error_m", "STREAM_USER", "STREAM_UNIT",
-           "STREAM_TASK"]
+           "STREAM_TASK", "scaled_tolerance"]
 
 #: Where a user's eyes sit in a headset about its design eye point, 1 sd per head axis (m): x, y
 #: across the eyebox, z the eye relief. ASSUMED (no population source found): 1 mm, 1 mm, 2 mm (the
@@ -205,6 +205,15 @@ def read_tolerance(table: dict, source: str) -> UnitTolerance:
                              source=source, field=f"tolerance.{k}")
         out[names[k]] = x
     return UnitTolerance(**out)
+
+
+def scaled_tolerance(tol: UnitTolerance, scale: float) -> UnitTolerance:
+    """``tol`` with every per-unit sd (the departures, the optics' scales and the IPD setting's) times
+    ``scale``; the tracker's noise, not a per-unit draw, stays."""
+    return replace(tol, distance_scale_sd=tol.distance_scale_sd * scale, pitch_scale_sd=tol.pitch_scale_sd * scale,
+                   separation_sd_m=tol.separation_sd_m * scale, offset_sd_m=tol.offset_sd_m * scale,
+                   rotation_sd_rad=tol.rotation_sd_rad * scale, ipd_setting_sd_m=tol.ipd_setting_sd_m * scale,
+                   optics_scale_sd=tol.optics_scale_sd * scale)
 
 
 def draw_departures(tol: UnitTolerance, seed: int, unit: int) -> dict:

@@ -160,10 +160,12 @@ class HeadsetProfile:
     #: ones for the datasheet unit; a drawn unit's from ``[tolerance] optics_scale_sd``
     optics_scales: tuple = ((1.0, 1.0, 1.0, 1.0), (1.0, 1.0, 1.0, 1.0))
 
-    def draw_unit(self, seed: int, unit: int = 0, tolerance=None) -> "HeadsetProfile":
+    def draw_unit(self, seed: int, unit: int = 0, tolerance=None, *, tolerance_scale: float = 1.0) -> "HeadsetProfile":
         """Unit ``unit`` drawn for seed ``seed`` from the ``[tolerance]`` section (or ``tolerance``):
         the datasheet with drawn departures in place of ``[display.actual]``
-        (:func:`arcal.population.draw_departures`). A profile without tolerances is an error."""
+        (:func:`arcal.population.draw_departures`), every drawn sd times ``tolerance_scale`` (the
+        same standard normals: a unit at scale 2 departs twice as far as at 1). A profile without
+        tolerances is an error. The profile's own ``tolerance`` stays the datasheet's."""
         from dataclasses import replace
 
         from arcal.population import draw_departures
@@ -172,10 +174,15 @@ class HeadsetProfile:
         if tol is None:
             raise InputError("has no [tolerance] section, which drawing headset units needs (see "
                              "data/headsets/hololens1.toml)", source=self.source or None, field="tolerance")
-        from arcal.population import draw_optics_scales
+        s = float(tolerance_scale)
+        if not (math.isfinite(s) and 0.0 <= s <= 10.0):
+            raise InputError(f"{tolerance_scale!r} (expected 0 to 10)", field="--tolerance-scale")
+        from arcal.population import draw_optics_scales, scaled_tolerance
 
-        return replace(self, name=f"{self.name}#unit{int(unit)}", **draw_departures(tol, seed, unit),
-                       optics_scales=draw_optics_scales(tol, seed, unit))
+        drawn = scaled_tolerance(tol, s)
+        suffix = "" if s == 1.0 else f"x{s:g}"
+        return replace(self, name=f"{self.name}#unit{int(unit)}{suffix}", **draw_departures(drawn, seed, unit),
+                       optics_scales=draw_optics_scales(drawn, seed, unit))
 
     def as_dict(self) -> dict:
         """What truth.json records of the unit (rebuilt by :func:`headset_from_dict`; no tolerance)."""
@@ -446,6 +453,12 @@ class StationProfile:
     #: decoder's noise per axis (display px)
     display_views: str = "charuco"
     map_noise_px: float = 0.3
+    #: the wearer's near-field step (``[near_field]``, :mod:`calibration.near_field`): target depths
+    #: (m), the wearer's 1-sd precision of a nonius and of a vernier setting (rad), repeats
+    near_field_depths_m: tuple = (0.35, 0.7)
+    near_field_nonius_sd_rad: float = math.radians(0.5 / 60)
+    near_field_vernier_sd_rad: float = math.radians(1.0 / 60)
+    near_field_repeats: int = 2
 
     @property
     def K(self) -> np.ndarray:
@@ -546,7 +559,7 @@ def load_user(name_or_path: str) -> UserProfile:
 def load_station(name_or_path: str = "default") -> StationProfile:
     p = resolve_profile(name_or_path, "stations")
     r = _Reader(read_toml(p), str(p))
-    r.check_keys({"name", "camera", "intrinsics", "display_measurement", "spaam", "seating"})
+    r.check_keys({"name", "camera", "intrinsics", "display_measurement", "spaam", "seating", "near_field"})
     c, i, dm, s = r.sub("camera", required=True), r.sub("intrinsics"), r.sub("display_measurement"), r.sub("spaam")
     src = str(p)
     # every value checked against arcal.limits before the simulation's loops depend on it
@@ -612,6 +625,23 @@ def load_station(name_or_path: str = "default") -> StationProfile:
     if len(depths) < 1 or len(depths) > 1000:
         raise InputError(f"{len(depths)} depths (expected 1 to 1000)", source=src, field="spaam.depths")
     limits.ALIGNMENT_DEPTH_M.check_all(depths, source=src, field="spaam.depths")
+    nf = r.sub("near_field")
+    nf.check_keys({"depths", "nonius_sd", "vernier_sd", "repeats"})
+    nf_depths = tuple(float(x) for x in nf.get(
+        "depths", lambda v: [parse_length_m(str(x), name="value") for x in _list(v)], [0.35, 0.7]))
+    if not (1 <= len(nf_depths) <= 10 and all(0.2 <= x <= 1.5 for x in nf_depths)):
+        raise InputError("expected 1 to 10 depths between 0.2 and 1.5 m (arm's reach)", source=src,
+                         field="near_field.depths")
+    nf_sd = {}
+    for key, default in (("nonius_sd", 0.5), ("vernier_sd", 1.0)):
+        v = nf.get(key, _angle, math.radians(default / 60))
+        if not (math.radians(0.01 / 60) <= v <= math.radians(30 / 60)):
+            raise InputError(f"{math.degrees(v) * 60:g} arcmin (expected 0.01 to 30 arcmin)", source=src,
+                             field=f"near_field.{key}")
+        nf_sd[key] = float(v)
+    nf_repeats = nf.get("repeats", _positive_int, 2)
+    if not (1 <= nf_repeats <= 20):
+        raise InputError(f"{nf_repeats} (expected 1 to 20)", source=src, field="near_field.repeats")
     return StationProfile(
         name=str(r.t.get("name", p.stem)),
         camera_width_px=W,
@@ -637,5 +667,9 @@ def load_station(name_or_path: str = "default") -> StationProfile:
         slip_sd_m=float(slip_sd),
         display_views=views,
         map_noise_px=float(map_noise),
+        near_field_depths_m=nf_depths,
+        near_field_nonius_sd_rad=nf_sd["nonius_sd"],
+        near_field_vernier_sd_rad=nf_sd["vernier_sd"],
+        near_field_repeats=int(nf_repeats),
         source=src,
     )

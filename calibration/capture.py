@@ -108,6 +108,10 @@ class Capture:
     #: the display's physical width and height (m), where the manifest's [display] gives them (a
     #: reference monitor): views without a pose are then placed by what they see
     display_size_m: tuple[float, float] | None = None
+    #: the wearer's near-field settings (``[near_field] settings``, calibration/near_field.py) and
+    #: the re-wear slip since SPAAM they absorb (1 sd per axis, m), where the capture has them
+    near_field: Path | None = None
+    near_field_slip_sd_m: float = 0.0
 
     @property
     def eyes(self) -> tuple[str, ...]:
@@ -377,7 +381,27 @@ def load_capture(folder, *, allow_missing_poses: bool = False) -> Capture:
     size_m = _display_size_m(d, src) if isinstance(d, dict) else None
     if intr and board is None:
         raise InputError("intrinsics images need targets.intrinsics_board", source=src, field="targets")
-    return Capture(folder, cam, disp, cboard, pattern, intr, views, al, m, version, board, mpath, size_m)
+    nf, nf_slip = _near_field(m.get("near_field"), folder, src)
+    return Capture(folder, cam, disp, cboard, pattern, intr, views, al, m, version, board, mpath, size_m, nf, nf_slip)
+
+
+def _near_field(rec, folder: Path, src: str):
+    """The manifest's ``near_field`` table: ``settings`` (a CSV in the folder) and ``slip_sd_m``
+    (the re-wear slip since the SPAAM session, 1 sd per axis; 0 when made in that session)."""
+    if rec is None:
+        return None, 0.0
+    if not isinstance(rec, dict):
+        raise InputError("must be a table with settings (a CSV) and slip_sd_m", source=src, field="near_field")
+    extra = sorted(set(rec) - {"settings", "slip_sd_m"})
+    if extra:
+        raise InputError("unknown key (allowed: settings, slip_sd_m)", source=src, field=f"near_field.{extra[0]}")
+    if "settings" not in rec:
+        raise InputError("is missing", source=src, field="near_field.settings")
+    p = safe_relpath(folder, rec["settings"], source=src, field="near_field.settings")
+    slip = rec.get("slip_sd_m", 0.0)
+    if isinstance(slip, bool) or not isinstance(slip, (int, float)) or not (0.0 <= slip <= 0.005):
+        raise InputError(f"{slip!r} (expected 0 to 0.005 m, 1 sd per axis)", source=src, field="near_field.slip_sd_m")
+    return p, float(slip)
 
 
 def _display_size_m(d: dict, src: str):

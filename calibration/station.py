@@ -331,7 +331,7 @@ class EyePosterior:
 _OWN_KEYS = ("model", "eyes", "warnings", "alignments_input", "display_source", "profiles", "reasons", "ipd_mm",
              "ipd_sd_mm", "rotation_center_cross_cov_m2", "ipd_display_sd_mm", "display_covariance",
              "display_cross_covariance", "rotation_center_joint_jacobian", "rotation_center_joint_noise_cov_m2",
-             "ipd_measured_mm", "ipd_measured_sd_mm", "eye_prior")
+             "ipd_measured_mm", "ipd_measured_sd_mm", "eye_prior", "near_field")
 #: per-eye keys that are not the fit's own
 _EYE_KEYS = ("models", "rotation_center_m", "screen", "ubitrack_rms_px", "rotation_center_sd_m",
              "rotation_center_cov_m2", "rotation_center_noise_cov_m2", "rotation_center_display_jacobian",
@@ -360,6 +360,8 @@ class EyeCalibration(_FileEqual):
     uncertainty: TotalUncertainty | None = None
     prior: EyePosterior | None = None
     extra: Mapping | None = None
+    #: the wearer's near-field step folded into the posterior (calibration.near_field): its summary
+    near_field: Mapping | None = None
 
     @property
     def fits(self) -> dict:
@@ -428,6 +430,8 @@ class EyeCalibration(_FileEqual):
                 out["rotation_center_joint_jacobian"] = post.joint_jacobian
                 out["rotation_center_joint_noise_cov_m2"] = post.joint_noise_cov_m2
             out.update(post.record())
+        if self.near_field is not None:
+            out["near_field"] = dict(self.near_field)
         for k, v in (self.extra or {}).items():
             out.setdefault(k, v)
         return out
@@ -486,7 +490,7 @@ class EyeCalibration(_FileEqual):
         extra = {k: v for k, v in d.items() if k not in _OWN_KEYS and k not in _CALFILE_KEYS}
         return cls(frozen_map(eyes), tuple(warns), frozen_map(d.get("alignments_input")),
                    frozen_map(d.get("display_source")), frozen_map(d.get("profiles")), frozen_map(d.get("reasons")),
-                   ipd_spaam, unc, post, frozen_map(extra) if extra else None)
+                   ipd_spaam, unc, post, frozen_map(extra) if extra else None, frozen_map(d.get("near_field")))
 
 
 #: calibration.json's keys that :func:`arcal.calfile.calibration_record` adds
@@ -522,14 +526,17 @@ def _pooled(sessions: dict) -> dict:
 def eye_stage(sessions: dict, display: DisplayResult | None, *, eye_model, model: str = "auto",
               select: str = "loo", alignments_input: dict | None = None, profiles: dict | None = None,
               ubitrack: dict | None = None, device: dict | None = None, eye_prior: bool = True,
-              source: str = "") -> EyeCalibration:
+              source: str = "", near_field=None) -> EyeCalibration:
     """SPAAM on ``sessions`` (name -> {eye: Alignments}; several are pooled, and ``select=
     "cross-session"`` chooses the model by how a fit to one predicts the others) through
     ``display``'s screens; then, with both eyes, the IPD, the total uncertainty and (``eye_prior``)
     the eye prior with ``device`` (:func:`calibration.capture.capture_device`). ``model``: a
     registered SPAAM model or ``"auto"``. ``alignments_input``: how the alignments were read
     (``format``, ``rows_up``, ``flip_height_px``); ``ubitrack``: session -> Ubitrack's P. A fit
-    that cannot be made is an :class:`InputError` naming the eye (``source``: the alignments)."""
+    that cannot be made is an :class:`InputError` naming the eye (``source``: the alignments).
+    ``near_field``: ``(settings, slip_sd_m)``, the wearer's near-field settings
+    (:func:`calibration.near_field.read_settings_csv`), folded in last
+    (:func:`calibration.near_field.with_near_field`)."""
     from calibration.spaam_validation import select_cross_session
     from calibration.spaam import fit_auto, fit_model, ipd_from_fits, reprojection_rms_px, rotation_center_estimate
 
@@ -596,6 +603,11 @@ def eye_stage(sessions: dict, display: DisplayResult | None, *, eye_model, model
         from calibration.posterior import with_eye_prior
 
         cal = with_eye_prior(cal, device=device)
+    if near_field is not None:
+        from calibration.near_field import with_near_field
+
+        rows, slip = near_field
+        cal = with_near_field(cal, rows, display, eye_model, slip_sd_m=slip, source=source)
     return cal
 
 

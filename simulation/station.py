@@ -87,6 +87,14 @@ def board_poses(n: int, board: CharucoBoard, K, size_px, rng, *, start: int = 0)
     return poses
 
 
+def near_field_procedure(station: StationProfile):
+    """The station profile's ``[near_field]`` as a :class:`calibration.near_field.NearFieldProcedure`."""
+    from calibration.near_field import NearFieldProcedure
+
+    return NearFieldProcedure(tuple(station.near_field_depths_m), station.near_field_nonius_sd_rad,
+                              station.near_field_vernier_sd_rad, int(station.near_field_repeats))
+
+
 def device_ipd_setting_sd_m(headset: HeadsetProfile) -> float | None:
     """The headset's stated accuracy of its IPD setting (``[tolerance] ipd_setting_sd``), or None."""
     tol = getattr(headset, "tolerance", None)
@@ -181,7 +189,7 @@ def _map_view(scr, station, R, pos, rng, tmp, name):
 
 def simulate_station(headset: HeadsetProfile, user: UserProfile, station: StationProfile, out_dir, *,
                      seed: int = 0, force: bool = False, quiet: bool = False,
-                     png_compress_level: int = PNG_COMPRESS_LEVEL, on_intrinsics=None) -> dict:
+                     png_compress_level: int = PNG_COMPRESS_LEVEL, on_intrinsics=None, near_field: bool = True) -> dict:
     """Render and write a full station capture into ``out_dir`` (atomically). Returns the truth.
     ``png_compress_level``: zlib level of the images (lossless at any level; a sweep's tasks, whose
     captures live for a second in a temporary folder, write 0: no compression).
@@ -318,6 +326,14 @@ def simulate_station(headset: HeadsetProfile, user: UserProfile, station: Statio
         # 3. SPAAM alignments of the simulated user
         rows = station_alignments(user_spaam, display, station, rng)
         write_alignments_csv(tmp / "alignments.csv", rows)
+        # 4. the wearer's near-field step, made at use (the headset re-worn since SPAAM)
+        if near_field:
+            from calibration.near_field import NEAR_FIELD_CSV, simulate_settings, write_settings_csv
+
+            nf_rows = simulate_settings(user_use.viewer(), display, near_field_procedure(station),
+                                        np.random.default_rng([int(seed), 13]))
+            write_settings_csv(tmp / NEAR_FIELD_CSV, nf_rows)
+            manifest["near_field"] = {"settings": NEAR_FIELD_CSV, "slip_sd_m": station.slip_sd_m}
         for w in writes:  # every image written (a failed write raises here)
             w.result()
         write_manifest_json(tmp, manifest)

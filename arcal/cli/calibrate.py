@@ -94,6 +94,10 @@ def register(sub):
                    help="combine SPAAM's centres of rotation with what is known without a station (design eye point, "
                         "the population's IPD and eye, the seating spread) as a posterior (default on; "
                         "docs/calibration.md); off: the measurement alone")
+    s.add_argument("--near-field", default="on", choices=("on", "off"),
+                   help="fold the wearer's near-field settings (the capture's near_field.csv: nonius and vernier "
+                        "settings at arm's reach) into the centres and the IPD (default on where the capture has "
+                        "them; docs/calibration.md)")
     s.add_argument("--out", help="calibration file to write (display + eyes + provenance)")
     s.add_argument("--force", action="store_true", help="overwrite an existing --out")
     s.add_argument("--json", action="store_true", help="print the result as JSON on stdout")
@@ -111,6 +115,11 @@ def register(sub):
     sim.add_argument("--unit-seed", type=int, default=None, metavar="K",
                      help="draw headset unit K from the profile's [tolerance] section instead of the shipped unit "
                           "([display.actual]); truth.json records what was drawn")
+    sim.add_argument("--tolerance-scale", type=float, default=1.0, metavar="S",
+                     help="with --unit-seed: draw the unit with every [tolerance] sd multiplied by S (default 1; 0: a "
+                          "flawless unit at the datasheet; 2: a unit drawn at twice its tolerance)")
+    sim.add_argument("--no-near-field", action="store_true",
+                     help="leave out the wearer's near-field settings (near_field.csv), made by default")
     sim.add_argument("--force", action="store_true", help="replace an existing capture folder")
     sim.add_argument("--json", action="store_true", help="print the truth summary as JSON")
     sim.set_defaults(func=cmd_simulate)
@@ -504,7 +513,8 @@ def _simulated_capture(paths):
     them, ``arcal score`` checks them, the eye prior uses the device's IPD setting); else None."""
     from calibration.capture import load_capture
 
-    if len(paths) != 1 or not Path(paths[0]).is_dir() or not (Path(paths[0]) / "manifest.json").exists():
+    if len(paths) != 1 or not Path(paths[0]).is_dir() or not any(
+            (Path(paths[0]) / n).exists() for n in ("manifest.json", "manifest.toml")):
         return None
     return load_capture(paths[0], allow_missing_poses=True)
 
@@ -540,16 +550,21 @@ def cmd_spaam(args) -> int:
             raise InputError("cross-session selection needs at least two sessions (give several)", field="--select")
     from calibration.capture import capture_device, capture_profiles
 
+    from calibration.near_field import capture_near_field
+
     cap = _simulated_capture(args.alignments)
+    near = capture_near_field(cap) if args.near_field == "on" else None
     cal = eye_stage(inp.sessions, spaam_display(inp, args.display), eye_model=model, model=args.model,
                     select=args.select, alignments_input={"format": inp.fmt, "rows_up": inp.rows_up,
                                                           "flip_height_px": inp.flip_height_px},
                     profiles=capture_profiles(cap) if cap is not None else None, ubitrack=inp.ubitrack,
                     device=capture_device(cap) if cap is not None else None, eye_prior=args.eye_prior == "on",
-                    source=", ".join(str(p) for p in inp.paths.values()))
+                    source=", ".join(str(p) for p in inp.paths.values()), near_field=near)
     if args.out:
         names = list(inp.paths.values())
         ins = {"alignments": names[0]} if len(names) == 1 else {f"alignments_{i + 1}": p for i, p in enumerate(names)}
+        if near is not None:
+            ins["near_field"] = cap.near_field
         rec = calibration_record(cal, display=inp.display, eye_model=model, inputs=dict(**ins, display=args.display))
         write_calibration(args.out, rec, force=args.force)
     out = cal.as_dict()
@@ -587,6 +602,12 @@ def _spaam_text(cal, written=None) -> str:
                 sd = np.round(np.asarray(post.eyes[eye].sd_m) * 1e3, 2)
                 text += (f"\n{eye} centre of rotation with the eye prior: ({c[0]:g}, {c[1]:g}, {c[2]:g}) +- "
                          f"({sd[0]:g}, {sd[1]:g}, {sd[2]:g}) mm (calibration.json rotation_center_m; the table is SPAAM alone)")
+    nf = cal.near_field
+    if nf:
+        text += (f"\nnear-field step: {nf['settings']} settings at {', '.join(f'{d:g}' for d in nf['depths_m'])} m; "
+                 f"innovation {nf['innovation_rms_arcmin']:.2f} arcmin RMS, left {nf['residual_rms_arcmin']:.2f}; IPD "
+                 f"{nf['ipd_before_mm']:.2f} +- {nf['ipd_before_sd_mm']:.2f} -> {nf['ipd_mm']:.2f} +- "
+                 f"{nf['ipd_sd_mm']:.2f} mm")
     for eye, why in (cal.reasons or {}).items():
         if "compared" in why:
             text += f"\n{eye}: {why['compared']}"
@@ -611,9 +632,13 @@ def cmd_simulate(args) -> int:
     if args.unit_seed is not None:
         if args.unit_seed < 0:
             raise InputError("must be a whole number >= 0", field="--unit-seed")
-        headset = headset.draw_unit(0, args.unit_seed)  # unit K of the profile's population (seed 0)
+        headset = headset.draw_unit(0, args.unit_seed, tolerance_scale=args.tolerance_scale)  # unit K (seed 0)
+    elif args.tolerance_scale != 1.0:
+        raise InputError("goes with --unit-seed K (it scales the tolerances unit K is drawn from)",
+                         field="--tolerance-scale")
     t0 = time.perf_counter()
-    truth = simulate_station(headset, user, station, args.out, seed=args.seed, force=args.force)
+    truth = simulate_station(headset, user, station, args.out, seed=args.seed, force=args.force,
+                             near_field=not args.no_near_field)
     dt = time.perf_counter() - t0
     out = {"out": args.out, "headset": headset.name, "user": user.name, "seconds": dt,
            "truth": {"display_distance_m": [truth["display"][e]["distance_m"] for e in EYES],

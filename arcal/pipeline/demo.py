@@ -269,10 +269,16 @@ def run_station(cap, camera_model, folder: Path, *, camera_path, timings: dict |
     progress("spaam: fitting", quiet=quiet)
     model = EyeModel()
     # never worse than no calibration: the posterior of C (docs/calibration.md)
+    from calibration.near_field import capture_near_field
+
+    near = capture_near_field(cap)  # the wearer's near-field settings, where the capture has them
     eyes = eye_stage({Path(cap.folder).name: read_alignments_csv(cap.alignments)}, disp, eye_model=model,
-                     profiles=capture_profiles(cap), device=capture_device(cap), source=str(cap.alignments))
-    cal = calibration_record(eyes, display=disp.display, eye_model=model,
-                             inputs=dict(alignments=cap.alignments, display=disp_path))
+                     profiles=capture_profiles(cap), device=capture_device(cap), source=str(cap.alignments),
+                     near_field=near)
+    ins = dict(alignments=cap.alignments, display=disp_path)
+    if near is not None:
+        ins["near_field"] = cap.near_field
+    cal = calibration_record(eyes, display=disp.display, eye_model=model, inputs=ins)
     write_calibration(folder / "calibration.json", cal)
     timings["spaam"] = time.perf_counter() - t0
     return disp, eyes, cal
