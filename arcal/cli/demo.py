@@ -18,7 +18,9 @@ def _tracker_flags(p):
     p.add_argument("--tracker-noise", default="0.3deg", help="eye-tracker gaze noise, 1 sd per axis (default 0.3deg)")
     p.add_argument("--tracker-latency", default="0ms", help="eye-tracker latency, e.g. 20ms (default 0ms)")
     p.add_argument("--gaze-speed", default="0deg", help="gaze speed per second while the latency bites (default 0deg)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the simulation's random draws (default 0)")
+    p.add_argument("--seed", type=int, default=None,
+                   help="seed of the simulation's random draws (default: demo 0; score: drawn from the capture, so "
+                        "that scores of different captures do not share their noise)")
     p.add_argument("--tuning-noise", default=None,
                    help="sd of the user's fine-tuning residual at 2 m, an angle (default: the stereoacuity "
                         "threshold, 1 JND = 0.199arcmin; 0arcmin for a perfect tuner)")
@@ -59,6 +61,12 @@ def register(sub):
                    help=f"comma-separated rendering modes, from {', '.join(MODE_NAMES)} (default {','.join(SCORE_MODES)})")
     s.add_argument("--ipd-setting-error", default="0mm", help="error of the device's IPD setting (default 0mm)")
     s.add_argument("--analytic-only", action="store_true", help="skip rendering: the analytic scorer alone")
+    s.add_argument("--display", metavar="D",
+                   help="with --calibration: judge the unit's registration and tolerance with this display.json "
+                        "instead of the calibration's (another unit's file must fail registration)")
+    s.add_argument("--tolerance", default="2arcmin,1jnd",
+                   help="sign-off tolerance: each eye's misalignment and the disparity error (default 2arcmin,1jnd)")
+    s.add_argument("--unit-serial", default=None, help="the unit's serial number, recorded in report.json")
     s.add_argument("--out", help="report folder (required with --calibration)")
     s.add_argument("--force", action="store_true", help="replace an existing report folder")
     s.add_argument("--json", action="store_true", help="print the result as JSON")
@@ -134,7 +142,7 @@ def cmd_demo(args) -> int:
     headset, user = load_headset(args.headset), load_user(args.user)
     _pdf(args, check=True)
     t0 = time.perf_counter()
-    report = run_demo(args.out, headset=headset, user=user, seed=args.seed, force=args.force, tracker=_tracker(args),
+    report = run_demo(args.out, headset=headset, user=user, seed=0 if args.seed is None else args.seed, force=args.force, tracker=_tracker(args),
                       tuning_noise_arcmin=_tuning_noise(args))
     _pdf(args)
     dt = time.perf_counter() - t0
@@ -192,17 +200,60 @@ def cmd_score(args) -> int:
     err = flag_length("--ipd-setting-error")(args.ipd_setting_error)
     if abs(err) > 0.01:
         raise InputError(f"{err * 1e3:g} mm is implausible (at most 10 mm)", field="--ipd-setting-error")
+    from arcal.pipeline.verdicts import capture_seed
+    from arcal.report.verdicts import parse_tolerance
+
+    tol_arcmin, tol_jnd = parse_tolerance(args.tolerance)
+    if args.display and not args.capture:
+        raise InputError("goes with --capture (the unit's registration is scored in its capture's world)",
+                         field="--display")
+    if args.seed is not None and args.seed < 0:
+        raise InputError("must be a whole number >= 0", field="--seed")
+    seed = args.seed if args.seed is not None else capture_seed(args.capture, args.calibration)
     _pdf(args, check=True)
     t0 = time.perf_counter()
     report = run_score(args.out, calibration_path=args.calibration, headset=headset, user=user, modes=modes,
-                       depths_m=depths, tracker=_tracker(args), ipd_setting_m=user.ipd_setting_m + err, seed=args.seed,
+                       depths_m=depths, tracker=_tracker(args), ipd_setting_m=user.ipd_setting_m + err, seed=seed,
                        rendered=not args.analytic_only, force=args.force, photos_out=args.write_photos,
-                       tuning_noise_arcmin=_tuning_noise(args), capture=args.capture, notes=notes)
+                       tuning_noise_arcmin=_tuning_noise(args), capture=args.capture, notes=notes,
+                       display_path=args.display, tolerance=(tol_arcmin, tol_jnd), unit_serial=args.unit_serial)
     _pdf(args)
     dt = time.perf_counter() - t0
-    text = _print_results(report) + _field_table(report)
+    text = _print_results(report) + _field_table(report) + _verdicts_text(report)
     text += f"\n{report['summary']}\nwrote {args.out}/report.html, report.json in {dt:.1f} s"
     return emit({"out": args.out, "seconds": dt, **report}, args, text)
+
+
+def _verdicts_text(report) -> str:
+    """The unit's and the wearer's verdicts (report.json ``verdicts``), a few lines each."""
+    v = report.get("verdicts")
+    if not v:
+        return ""
+    u, w = v["unit"], v["wearer"]
+    t = u["tolerance"]
+    lines = [f"\nunit {report.get('unit_serial') or ''}".rstrip() + ":",
+             f"  within tolerance: {t['verdict'].upper()}"
+             + (f" (out: {', '.join(t['out_of_tolerance'])})" if t.get("out_of_tolerance") else "")
+             + (f" -- {t['reason']}" if t.get("reason") else "")]
+    if t.get("joint"):
+        j = t["joint"]
+        lines[-1] += f"; joint chi-square {j['statistic']:.1f} on {j['dof']} (limit {j['threshold']:.1f})"
+    r = u["registration"]
+    lines.append(f"  registration: {r['verdict'].upper()}" + (f" -- {r['reason']}" if r.get("reason") else ""))
+    for rec in r.get("records", []):
+        lo, hi = rec["misalignment_ci95_arcmin"]
+        lines.append(f"    {rec['depth_m']:g} m: {rec['misalignment_arcmin']:.2f} arcmin [{lo:.2f}, {hi:.2f}] "
+                     f"({rec['n_targets']} targets, {rec['n_positions']} positions) {rec['status']}")
+    lines.append(f"wearer: {w['verdict'].upper()}" + (f" -- {w['reason']}" if w.get("reason") else ""))
+    for rec in w.get("records", []):
+        lo, hi = rec["disparity_error_ci95_arcmin"]
+        lines.append(f"    {rec['depth_m']:g} m: disparity {rec['disparity_error_arcmin']:.2f} arcmin [{lo:.2f}, {hi:.2f}], "
+                     f"misalignment L {rec['misalignment_left_arcmin']:.2f} R {rec['misalignment_right_arcmin']:.2f} "
+                     f"arcmin {rec['status']}")
+    for what, x in (("unit tolerance", t), ("registration", r), ("wearer", w)):
+        if x.get("redo"):
+            lines.append(f"  {what}: {x['redo']}")
+    return "\n".join(lines)
 
 
 def _score_world(args):

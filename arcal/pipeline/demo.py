@@ -389,7 +389,8 @@ def run_score_photos(images_dir, out=None, *, force: bool = False, quiet: bool =
 def run_score(out, *, calibration_path, headset: HeadsetProfile, user: UserProfile, modes, depths_m,
               tracker: TrackerSettings, ipd_setting_m: float, seed: int = 0, rendered: bool = True,
               force: bool = False, quiet: bool = False, photos_out=None,
-              tuning_noise_arcmin: float = TUNING_NOISE_ARCMIN, capture=None, notes=()) -> dict:
+              tuning_noise_arcmin: float = TUNING_NOISE_ARCMIN, capture=None, notes=(), display_path=None,
+              tolerance=(2.0, 1.0), unit_serial=None) -> dict:
     """Score a calibration file against the simulated unit and user; with ``photos_out``, also write
     the simulated photos of every mode and depth as an evaluation capture (what a camera behind the
     headset would take: ``arcal score --images`` scores them)."""
@@ -398,12 +399,21 @@ def run_score(out, *, calibration_path, headset: HeadsetProfile, user: UserProfi
         raise InputError("has no measured display, which the calibrated mode needs (run calibrate spaam with "
                          "--display)", source=str(calibration_path), field="display")
     timings = {}
+    from arcal.pipeline.verdicts import score_verdicts
+
+    t0 = time.perf_counter()
+    verdicts = score_verdicts(calibration, calibration_path, capture=capture, display_path=display_path,
+                              tolerance_arcmin=tolerance[0], tolerance_jnd=tolerance[1], depths_m=depths_m,
+                              tracker=tracker, seed=seed)
+    timings["verdicts"] = time.perf_counter() - t0
     with atomic_output_dir(out, force=force) as tmp:
         try:
             report = _score_into(tmp, headset=headset, user=user, calibration=calibration, modes=modes,
                                  depths_m=depths_m, tracker=tracker, ipd_setting_m=ipd_setting_m, seed=seed,
                                  rendered=rendered, timings=timings,
-                                 extra={"calibration": provenance(calibration=calibration_path),
+                                 extra={"verdicts": verdicts, "unit_serial": unit_serial,
+                                        "tolerance": {"arcmin": tolerance[0], "jnd": tolerance[1]},
+                                        "calibration": provenance(calibration=calibration_path),
                                         "scored_against": {"headset": headset.name, "user": user.name,
                                                            "capture": str(capture) if capture else None,
                                                            "notes": list(notes)}},

@@ -1,0 +1,143 @@
+"""``arcal score``'s two verdicts (:mod:`arcal.report.verdicts`), gathered from the calibration, the
+display file and, in simulation, the capture: the unit's (within tolerance; registration by the
+station camera) and the wearer's (``predict alignment``'s budget).
+
+The datasheet the unit is judged against is the headset profile the capture names (its file, never
+the simulated unit in truth.json). The registration photos are simulated from the capture's truth
+(:mod:`simulation.registration`, with the detector's noise): the station camera at the design eye
+points and at the eyebox positions the display views were taken from, the renderer using the
+positions the rig reported.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+from pathlib import Path
+
+import numpy as np
+
+from arcal.conventions import EYES, RAD_TO_ARCMIN
+from arcal.errors import InputError
+
+__all__ = ["score_verdicts", "capture_seed", "datasheet_profile"]
+
+
+def capture_seed(capture, calibration_path) -> int:
+    """The draws' seed of one scoring when none is given: from the capture's manifest and truth (else
+    the calibration file), so that scores of different captures do not share their noise."""
+    h = hashlib.sha256()
+    for p in ([Path(capture) / "manifest.json", Path(capture) / "truth.json"] if capture else []) + [Path(calibration_path)]:
+        try:
+            h.update(p.read_bytes())
+        except OSError:
+            continue
+    return int.from_bytes(h.digest()[:4], "little")
+
+
+def datasheet_profile(capture_manifest: dict | None, calibration_raw: dict):
+    """The headset's datasheet profile (with its ``[tolerance]``) that the capture or the calibration
+    names; None where neither names one that can be loaded."""
+    from arcal.errors import ArcalError
+    from arcal.profiles import load_headset
+
+    for rec in ((capture_manifest or {}).get("profiles") or {}, calibration_raw.get("profiles") or {}):
+        name, src = rec.get("headset"), rec.get("headset_source")
+        for cand in (src, str(name).split("#")[0] if name else None):
+            if not cand:
+                continue
+            try:
+                return load_headset(cand)
+            except (ArcalError, OSError):
+                continue
+    return None
+
+
+def _display_raw(calibration: dict, display_path) -> tuple[dict | None, str]:
+    """display.json's content that the unit is judged by: ``display_path`` (``--display``), else the
+    display file the calibration records (if it still exists), else the calibration's own screens
+    with their covariance."""
+    from arcal.calfile import read_json
+
+    if display_path is not None:
+        return read_json(display_path, kind="display", field="--display"), str(display_path)
+    raw = calibration["raw"]
+    rec = ((raw.get("inputs") or {}).get("display") or {}).get("path")
+    if rec and Path(rec).is_file():
+        try:
+            return read_json(rec, kind="display", field="inputs.display"), str(rec)
+        except InputError:
+            pass
+    disp, cov = raw.get("display"), raw.get("display_covariance")
+    if not isinstance(disp, dict) or not cov:
+        return None, ""
+    eyes = {e: {**disp.get("eyes", disp).get(e, {}), "screen_covariance": cov.get(e)} for e in EYES}
+    return {"eyes": eyes, "screen_cross_covariance": raw.get("display_cross_covariance")}, "calibration.json display"
+
+
+def score_verdicts(calibration: dict, calibration_path, *, capture=None, display_path=None, tolerance_arcmin=2.0,
+                   tolerance_jnd=1.0, depths_m=(0.5, 1.0, 1.5, 2.0), tracker=None, seed: int = 0,
+                   truth_draws: int | None = None) -> dict:
+    """``verdicts`` of report.json: ``unit`` (``tolerance``, ``registration``) and ``wearer``."""
+    from arcal.calfile import display_from_dict
+    from arcal.modes import TrackerSettings
+    from arcal.pipeline.alignment import predict_alignment
+    from arcal.report.verdicts import registration_verdict, unit_tolerance_verdict, wearer_verdict
+
+    tracker = tracker or TrackerSettings()
+    raw = calibration["raw"]
+    manifest = None
+    cap = None
+    if capture is not None:
+        from calibration.capture import load_capture
+
+        cap = load_capture(capture, allow_missing_poses=True)
+        manifest = cap.manifest
+    headset = datasheet_profile(manifest, raw)
+    disp_raw, disp_src = _display_raw(calibration, display_path)
+    unit = {}
+    if headset is None:
+        unit["tolerance"] = {"verdict": "not judged", "out_of_tolerance": [],
+                             "reason": "neither the capture nor the calibration names a headset profile"}
+    elif disp_raw is None:
+        unit["tolerance"] = {"verdict": "not judged", "out_of_tolerance": [], "reason": "no display measurement"}
+    else:
+        unit["tolerance"] = unit_tolerance_verdict(disp_raw, headset)
+        unit["tolerance"]["display"] = disp_src
+    # registration: the station camera's photos of overlays drawn with the display file
+    if cap is None or headset is None or disp_raw is None:
+        unit["registration"] = {"verdict": "not judged", "records": [],
+                                "reason": "needs the station's registration photos (in simulation: --capture)"}
+    else:
+        from simulation.registration import DETECTOR_NOISE_PX, simulate_registration
+        from simulation.truth import load_capture_truth
+
+        unit_true, _, truth = load_capture_truth(capture)
+        render = display_from_dict(disp_raw["eyes"], source=disp_src, prefix="eyes.")
+        design = headset.design_eye_points_m()
+        tv = truth.get("display_views") or []
+        positions = {e: [(design[i], design[i])] for i, e in enumerate(EYES)}
+        for k, v in enumerate(cap.display_views):
+            if v.has_pose and k < len(tv):
+                positions[v.eye].append((np.asarray(v.camera_position_m, float),
+                                         np.asarray(tv[k]["camera_position_m"], float)))
+        focal = float(np.asarray(truth["camera_K"])[0][0])
+        rng = np.random.default_rng([int(seed), 17])
+        meas = simulate_registration(render, unit_true.true_display(), positions, rng, focal_px=focal)
+        det_sd = DETECTOR_NOISE_PX / focal * math.sqrt(2.0) * RAD_TO_ARCMIN
+        pos_sd = max((float(v.camera_position_sd_m or 0.0) for v in cap.display_views if v.has_pose), default=0.0)
+        unit["registration"] = registration_verdict(meas, tolerance_arcmin=tolerance_arcmin,
+                                                    detector_sd_arcmin=det_sd,
+                                                    pose_sd_arcmin=pos_sd / 0.3 * RAD_TO_ARCMIN,
+                                                    display_source=disp_src)
+        unit["registration"]["simulated"] = ("photos simulated from the capture's truth with the detector's noise "
+                                             f"({DETECTOR_NOISE_PX:g} px per axis per detection)")
+    # the wearer: the calibration's own prediction
+    wearer = {"verdict": "not judged", "records": [], "reason": "the calibration has no measured display"}
+    if calibration.get("display") is not None and raw.get("display_covariance"):
+        near = bool(raw.get("near_field"))
+        kw = {} if truth_draws is None else {"truth_draws": truth_draws}
+        pred = predict_alignment(calibration, depths_m, tracker=tracker, seed=seed, source=str(calibration_path),
+                                 slip_sd_m=0.0 if near else 0.5e-3, **kw)
+        wearer = wearer_verdict(pred, tolerance_arcmin=tolerance_arcmin, tolerance_jnd=tolerance_jnd, near_field=near)
+    return {"unit": unit, "wearer": wearer}

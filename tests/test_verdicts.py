@@ -1,0 +1,215 @@
+"""The near-field step (calibration.near_field), the unit's and the wearer's verdicts
+(arcal.report.verdicts) and ``arcal score``'s ``verdicts`` on a simulated capture."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from arcal.conventions import EYES
+from arcal.errors import InputError
+
+
+def _world():
+    from arcal.profiles import load_headset, load_user
+
+    h, u = load_headset("hololens1"), load_user("atypical")
+    return h, u
+
+
+def test_near_field_noiseless_settings_recover_the_centres():
+    """Settings made by eyes at C_true, fed to an update that starts 1 mm off laterally with a wide
+    prior, bring the lateral position back to within 0.05 mm (the update's linearisation, three
+    iterations) and the IPD to within 0.02 mm."""
+    from arcal.eye import EyeModel
+    from arcal.viewer import StereoViewer
+    from calibration.near_field import NearFieldProcedure, _ipd_and_gradient, near_field_update, simulate_settings
+
+    h, _ = _world()
+    disp = h.nominal_display()
+    m = EyeModel()
+    C_true = StereoViewer.from_ipd(63e-3, m).centers_m
+    proc = NearFieldProcedure(nonius_sd_rad=1e-9, vernier_sd_rad=1e-9)
+    rows = simulate_settings(StereoViewer(C_true, (m, m)), disp, proc, np.random.default_rng(0))
+    for r in rows:  # the update weights each setting by its stated sd: a realistic one
+        r["sd_arcmin"] = 0.5
+    C0 = C_true.reshape(6) + np.array([1e-3, -0.5e-3, 0.0, -1e-3, 0.5e-3, 0.0])
+    res = near_field_update(rows, screens=disp.screens, eye_model=m, centers_m=C0, joint_jacobian=np.zeros((6, 14)),
+                            joint_noise_cov_m2=np.eye(6) * (2e-3) ** 2, display_cov14=np.eye(14) * 1e-14)
+    err = (res.centers_m - C_true.reshape(6)).reshape(2, 3)
+    assert np.all(np.abs(err[:, :2]) < 5e-5), err
+    ipd_true, _ = _ipd_and_gradient(C_true.reshape(6), m)
+    assert abs(res.ipd_mm - ipd_true * 1e3) < 0.02
+
+
+def test_near_field_ipd_interval_covers_the_truth():
+    """Over 40 seeded wearers (SPAAM's centres drawn from their own covariance, settings with the
+    procedure's noise), the IPD's 95 % interval after the step covers the true IPD 32-40 times
+    (binomial 95 % range of 40 draws at p = 0.95 is 35-40; 32 allows the linearisation)."""
+    from arcal.eye import EyeModel
+    from arcal.viewer import StereoViewer
+    from calibration.near_field import NearFieldProcedure, _ipd_and_gradient, near_field_update, simulate_settings
+
+    h, _ = _world()
+    disp = h.nominal_display()
+    m = EyeModel()
+    proc = NearFieldProcedure()
+    S = np.diag(np.tile([0.6e-3, 0.6e-3, 1.6e-3], 2) ** 2)
+    L = np.linalg.cholesky(S)
+    hits = 0
+    for seed in range(40):
+        rng = np.random.default_rng([seed, 5])
+        C_true = StereoViewer.from_ipd(rng.normal(63e-3, 3e-3), m).centers_m.reshape(6)
+        rows = simulate_settings(StereoViewer(C_true.reshape(2, 3), (m, m)), disp, proc, rng)
+        C0 = C_true + L @ rng.standard_normal(6)
+        res = near_field_update(rows, screens=disp.screens, eye_model=m, centers_m=C0, joint_jacobian=np.zeros((6, 14)),
+                                joint_noise_cov_m2=S, display_cov14=np.eye(14) * 1e-14)
+        ipd_true = _ipd_and_gradient(C_true, m)[0] * 1e3
+        hits += abs(res.ipd_mm - ipd_true) <= 1.96 * res.ipd_sd_mm
+    assert 32 <= hits <= 40, hits
+
+
+@pytest.mark.parametrize("line, field", [
+    ("nonius,left,x,0.35,0,0,-0.35,400,0.5", "eye"),
+    ("vernier,both,x,0.35,0,0,-0.35,400,1", "eye"),
+    ("vernier,left,x,3,0,0,-3,400,1", "z_m"),
+    ("vernier,left,x,0.5,0,0,-0.35,400,1", "depth_m"),
+    ("vernier,left,x,0.35,0,0,-0.35,400,0", "sd_arcmin"),
+])
+def test_near_field_csv_refusals_name_the_file_and_field(tmp_path, line, field):
+    from calibration.near_field import read_settings_csv
+
+    p = tmp_path / "near_field.csv"
+    p.write_text("kind,eye,axis,depth_m,x_m,y_m,z_m,setting_px,sd_arcmin\n" + line + "\n")
+    with pytest.raises(InputError) as e:
+        read_settings_csv(p)
+    assert e.value.field == field and str(p) in str(e.value)
+
+
+def _display_raw(display, sd_m=1e-5, sd_rad=1e-5):
+    """display.json's content for ``display``'s screens, with a small diagonal covariance."""
+    cov = np.diag([sd_m ** 2] * 3 + [sd_rad ** 2] * 3 + [1e-8])
+    return {"eyes": {e: {"center_m": s.center_m.tolist(), "R_head_screen": s.R_head_screen.tolist(),
+                         "pitch_m": s.pitch_m, "width_px": s.width_px, "height_px": s.height_px,
+                         "screen_covariance": cov.tolist()} for e, s in zip(EYES, display.screens)}}
+
+
+def test_unit_tolerance_flawless_passes_and_a_far_separation_fails():
+    from dataclasses import replace
+
+    from arcal.report.verdicts import unit_tolerance_verdict
+
+    h, _ = _world()
+    flawless = replace(h, distance_scale=1.0, pitch_scale=1.0, separation_offset_m=0.0,
+                       offsets_m=(np.zeros(3), np.zeros(3)), rotations_rad=(np.zeros(3), np.zeros(3)))
+    v = unit_tolerance_verdict(_display_raw(flawless.true_display()), h)
+    assert v["verdict"] == "pass" and v["out_of_tolerance"] == []
+    assert v["joint"]["statistic"] < 1.0
+    off = replace(flawless, separation_offset_m=5 * h.tolerance.separation_sd_m)  # 5 sd: beyond the 3-sd limit
+    v = unit_tolerance_verdict(_display_raw(off.true_display()), h)
+    assert v["verdict"] == "fail" and v["out_of_tolerance"][0] == "separation"
+    sep = next(p for p in v["parameters"] if p["name"] == "separation")
+    assert sep["departure"] == pytest.approx(5 * h.tolerance.separation_sd_m * 1e3, abs=0.01)  # mm
+
+
+def test_unit_tolerance_false_flags_and_detection_rates():
+    """Units drawn at 1x their tolerance are out (joint chi-square beyond its 96 % point, or one
+    parameter beyond 3 sd) in few of 200 draws, units at 2x in most: the statistic's law with the
+    measurement's covariance as given (a display measurement of 0.5 % of the tolerance)."""
+    from arcal.report.verdicts import unit_tolerance_verdict
+
+    h, _ = _world()
+    flagged = {}
+    for scale in (1.0, 2.0):
+        n = 0
+        for k in range(200):
+            unit = h.draw_unit(7, k, tolerance_scale=scale)
+            n += unit_tolerance_verdict(_display_raw(unit.true_display()), h)["verdict"] == "fail"
+        flagged[scale] = n / 200
+    assert flagged[1.0] <= 0.08, flagged   # 4 % expected (binomial sd 1.4 %)
+    assert flagged[2.0] >= 0.85, flagged   # about 93 % expected on 12 judged parameters
+
+
+def test_registration_own_display_passes_and_another_units_fails():
+    from arcal.report.verdicts import registration_verdict
+    from simulation.registration import simulate_registration
+
+    h, _ = _world()
+    unit = h.draw_unit(3, 0)
+    design = h.design_eye_points_m()
+    pos = {e: [(design[i], design[i]), (design[i] + [0.01, 0, 0], design[i] + [0.01, 0, 0])] for i, e in enumerate(EYES)}
+    sd = 0.1 / 1050 * math.sqrt(2) * 3437.75
+    own = registration_verdict(simulate_registration(unit.true_display(), unit.true_display(), pos,
+                                                     np.random.default_rng(1), focal_px=1050), tolerance_arcmin=2.0,
+                               detector_sd_arcmin=sd)
+    assert own["verdict"] == "pass"
+    # the detector's noise only: the magnitudes' bias removed, below the noise's own mean length
+    # (sd * sqrt(pi / 2) = 0.58 arcmin)
+    assert all(r["misalignment_arcmin"] < sd * math.sqrt(math.pi / 2) for r in own["records"])
+    exact = simulate_registration(unit.true_display(), unit.true_display(), pos, np.random.default_rng(1),
+                                  focal_px=1050, detector_noise_px=0.0)
+    assert max(np.hypot(*m["measured_arcmin"]) for m in exact) < 1e-6  # the display's own file: exact
+    # another unit's display: 20 pairs of units drawn within tolerance differ by 2-9 arcmin RMS over the
+    # field (5-95 % over 60 pairs, noise-free): most fail outright; a pair that happens to differ by less
+    # than the tolerance may pass (its file would do)
+    verdicts = []
+    for k in range(20):
+        a, b = h.draw_unit(11, 2 * k), h.draw_unit(11, 2 * k + 1)
+        verdicts.append(registration_verdict(simulate_registration(b.true_display(), a.true_display(), pos,
+                                                                   np.random.default_rng(k), focal_px=1050),
+                                             tolerance_arcmin=2.0, detector_sd_arcmin=sd)["verdict"])
+    assert verdicts.count("fail") >= 17, verdicts
+
+
+def test_wearer_verdict_uses_the_jnd_function_not_a_linear_scale():
+    from arcal.perception import jnd_between
+    from arcal.report.verdicts import disparity_arcmin_for_jnd, wearer_verdict
+
+    x = disparity_arcmin_for_jnd(2.0)
+    assert float(jnd_between(0.0, x)) == pytest.approx(2.0, rel=1e-9)
+    rec = {"depth_m": 0.5, "disparity_error_arcmin": 0.1, "disparity_error_ci95_arcmin": [0.02, 0.9 * x],
+           "misalignment_left_arcmin": 0.5, "misalignment_right_arcmin": 0.5,
+           "misalignment_ci95_arcmin": {"left": [0.1, 1.0], "right": [0.1, 1.0]}}
+    assert wearer_verdict([rec], tolerance_arcmin=2.0, tolerance_jnd=2.0)["verdict"] == "pass"
+    rec["disparity_error_ci95_arcmin"] = [0.02, 1.1 * x]
+    v = wearer_verdict([rec], tolerance_arcmin=2.0, tolerance_jnd=2.0)
+    assert v["verdict"] == "marginal" and "near-field" in v["redo"]
+
+
+def test_score_capture_writes_both_verdicts_and_another_display_fails(station_capture, station_calibrated, tmp_path):
+    """The contract: ``score --capture --json`` has verdicts.unit.{tolerance,registration} and
+    verdicts.wearer; the capture's near-field settings went into the calibration; another unit's
+    display file fails registration."""
+    from arcal.cli.main import main
+
+    cal = tmp_path / "cal.json"
+    assert main(["calibrate", "spaam", str(station_capture), "--display", str(station_calibrated / "display.json"),
+                 "--out", str(cal)]) == 0
+    raw = json.loads(cal.read_text())
+    assert raw["near_field"]["settings"] == 20 and raw["inputs"]["near_field"]["sha256"]
+    assert main(["score", "--calibration", str(cal), "--capture", str(station_capture), "--analytic-only",
+                 "--modes", "calibrated", "--out", str(tmp_path / "r"), "--unit-serial", "SN-7",
+                 "--tolerance", "2arcmin,2jnd"]) == 0
+    rep = json.loads((tmp_path / "r" / "report.json").read_text())
+    v = rep["verdicts"]
+    assert rep["unit_serial"] == "SN-7" and rep["tolerance"] == {"arcmin": 2.0, "jnd": 2.0}
+    assert v["unit"]["tolerance"]["verdict"] in ("pass", "fail", "marginal")
+    reg = v["unit"]["registration"]
+    assert reg["verdict"] == "pass" and {r["depth_m"] for r in reg["records"]} == {0.3, 0.5, 1.0, 2.0}
+    assert reg["records"][1]["misalignment_arcmin"] < 2.0  # 0.5 m, the unit's own calibration: within tolerance
+    assert {r["depth_m"] for r in v["wearer"]["records"]} == {0.5, 1.0, 1.5, 2.0}
+    # another unit's display file (hololens1's unit 5, measured by the same station): registration fails
+    other = json.loads((station_calibrated / "display.json").read_text())
+    from arcal.profiles import load_headset
+
+    od = load_headset("hololens1").draw_unit(0, 5).true_display()
+    for e, s in zip(EYES, od.screens):
+        other["eyes"][e].update(center_m=s.center_m.tolist(), R_head_screen=s.R_head_screen.tolist(), pitch_m=s.pitch_m)
+    (tmp_path / "other.json").write_text(json.dumps(other))
+    assert main(["score", "--calibration", str(cal), "--capture", str(station_capture), "--analytic-only",
+                 "--modes", "calibrated", "--out", str(tmp_path / "r2"), "--display", str(tmp_path / "other.json")]) == 0
+    v2 = json.loads((tmp_path / "r2" / "report.json").read_text())["verdicts"]
+    assert v2["unit"]["registration"]["verdict"] == "fail"
