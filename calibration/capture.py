@@ -112,6 +112,9 @@ class Capture:
     #: the re-wear slip since SPAAM they absorb (1 sd per axis, m), where the capture has them
     near_field: Path | None = None
     near_field_slip_sd_m: float = 0.0
+    #: the unit's registration photos (``[registration]``, calibration/registration.py): the
+    #: targets' and the dots' tables and the detector's noise (camera px per axis), or None
+    registration: tuple | None = None
 
     @property
     def eyes(self) -> tuple[str, ...]:
@@ -382,7 +385,32 @@ def load_capture(folder, *, allow_missing_poses: bool = False) -> Capture:
     if intr and board is None:
         raise InputError("intrinsics images need targets.intrinsics_board", source=src, field="targets")
     nf, nf_slip = _near_field(m.get("near_field"), folder, src)
-    return Capture(folder, cam, disp, cboard, pattern, intr, views, al, m, version, board, mpath, size_m, nf, nf_slip)
+    reg = _registration(m.get("registration"), folder, src)
+    return Capture(folder, cam, disp, cboard, pattern, intr, views, al, m, version, board, mpath, size_m, nf, nf_slip,
+                   reg)
+
+
+def _registration(rec, folder: Path, src: str):
+    """The manifest's ``registration`` table: ``targets`` and ``dots`` (CSVs in the folder) and
+    ``detector_sd_px`` (the detector's noise per axis, camera px)."""
+    if rec is None:
+        return None
+    keys = {"targets", "dots", "detector_sd_px"}
+    if not isinstance(rec, dict):
+        raise InputError("must be a table with targets, dots (CSVs) and detector_sd_px", source=src,
+                         field="registration")
+    extra = sorted(set(rec) - keys)
+    if extra:
+        raise InputError("unknown key (allowed: targets, dots, detector_sd_px)", source=src,
+                         field=f"registration.{extra[0]}")
+    for k in sorted(keys - set(rec)):
+        raise InputError("is missing", source=src, field=f"registration.{k}")
+    t = safe_relpath(folder, rec["targets"], source=src, field="registration.targets")
+    d = safe_relpath(folder, rec["dots"], source=src, field="registration.dots")
+    sd = rec["detector_sd_px"]
+    if isinstance(sd, bool) or not isinstance(sd, (int, float)) or not (0.0 < sd <= 5.0):
+        raise InputError(f"{sd!r} (expected 0 to 5 px, 1 sd per axis)", source=src, field="registration.detector_sd_px")
+    return t, d, float(sd)
 
 
 def _near_field(rec, folder: Path, src: str):

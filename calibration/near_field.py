@@ -307,9 +307,9 @@ def near_field_update(rows, *, screens, eye_model, centers_m, joint_jacobian, jo
     cov_before = J @ Sd @ J.T + N6
     resid_after = y - h(z)
     k_px = np.sqrt(R) / np.array([r["sd_arcmin"] for r in rows])  # px per arcmin of each setting
-    from scipy.stats import chi2
+    from scipy.special import chdtrc  # chi-square survival (scipy.special: no scipy.stats import)
 
-    p = float(chi2.sf(nis, len(rows)))
+    p = float(chdtrc(len(rows), nis))
     warning = None
     if p < 1e-3:
         warning = (f"the near-field settings disagree with SPAAM and the display beyond their stated precision "

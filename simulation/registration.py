@@ -1,76 +1,97 @@
-"""The station's registration photos, simulated: the station camera in the eyebox photographs
-overlays of physical targets that the renderer drew with a display file, and what it measures.
+"""The station's registration capture, simulated (:mod:`calibration.registration` reads and
+measures it): the station camera at the design eye point and at the eyebox positions the display
+views were taken from, photographing physical targets and a dot grid shown on the display.
 
-For each camera position (the design eye point and the eyebox positions the display measurement
-visited) and each physical target X (depths 0.3-2 m, a 3 x 3 grid over the eye's field), the
-renderer puts X's overlay at the display pixel the display file says the camera sees X at, from
-the position the rig reports (``seen_pixel`` through the file's optics); the camera, at its true
-position, sees that pixel where the true display shows it. The misalignment is the angle at the
-camera between the overlay and the target. Both are found in the photo by a detector with noise
-``detector_noise_px`` per axis (camera px; ChArUco-grade sub-pixel detection, 0.1 px), so the
-measured misalignment vector carries the two detections' noise.
+Per camera position and per depth (0.3-2 m) a 3 x 3 grid of targets spans the eye's field (placed
+from the datasheet display, the station's target rig being built to it, and within the camera's
+field); the camera, at its true pose,
+sees each target and each dot (17 x 11 over the display, through the true display's optics, ray by
+ray) at its projection through the station's lens (OpenCV's model, the station's distortion); the
+detector adds ``detector_noise_px`` per axis (ChArUco-grade sub-pixel detection, 0.1 px). The rows
+record the pose the rig reports (its position off by the rig's stated sd).
 
-Idealisations: the target's pose is known exactly (a tracked target would add its own error), the
-camera's entrance pupil is a point (a real eye's is 3-4 mm wide: arcal.optics' swim is evaluated
-at the pupil's centre), and the overlay is a point (no rendering or rasterisation error).
+Idealisations: detections are simulated from the projection with Gaussian noise, not rendered and
+detected in images; the target's pose is known exactly (a tracked target would add its own error);
+the camera's entrance pupil is a point (a real eye's is 3-4 mm wide: the optics' swim is evaluated at
+the pupil's centre).
 """
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
-from arcal.conventions import EYES, RAD_TO_ARCMIN
-
-__all__ = ["REGISTRATION_DEPTHS_M", "DETECTOR_NOISE_PX", "field_targets", "simulate_registration"]
+__all__ = ["REGISTRATION_DEPTHS_M", "DETECTOR_NOISE_PX", "DOT_GRID", "field_targets", "simulate_registration_capture"]
 
 REGISTRATION_DEPTHS_M = (0.3, 0.5, 1.0, 2.0)
 DETECTOR_NOISE_PX = 0.1
+#: dots across and down the display
+DOT_GRID = (41, 25)
 
 
-def field_targets(screen, eye_m, depth_m: float, *, fraction: float = 0.6, n: int = 3) -> np.ndarray:
+def field_targets(screen, eye_m, depth_m: float, *, fraction=0.6, n: int = 3) -> np.ndarray:
     """(n*n, 3) physical targets at ``depth_m`` ahead of the head, in the directions of an n x n grid
-    spanning ``fraction`` of the screen about its centre, seen from ``eye_m``."""
+    spanning ``fraction`` (one number, or across and down) of the screen about its centre, seen from
+    ``eye_m``."""
     W, H = screen.width_px, screen.height_px
-    g = (np.linspace(-fraction, fraction, n) + 1) / 2
-    q = np.stack(np.meshgrid(g * (W - 1), g * (H - 1)), -1).reshape(-1, 2)
+    fx, fy = np.broadcast_to(np.asarray(fraction, float), (2,))
+    gx, gy = (np.linspace(-fx, fx, n) + 1) / 2, (np.linspace(-fy, fy, n) + 1) / 2
+    q = np.stack(np.meshgrid(gx * (W - 1), gy * (H - 1)), -1).reshape(-1, 2)
     S = screen.without_optics().pixel_to_point(q)
     E = np.asarray(eye_m, float)
     t = (depth_m + E[2]) / -(S - E)[:, 2]
     return E + (S - E) * t[:, None]
 
 
-def _angle_vec(a, b):
-    """Small-angle (horizontal, vertical) difference of directions a and b (rad)."""
-    ha = np.arctan2(a[..., 0], -a[..., 2])
-    va = np.arctan2(a[..., 1], np.hypot(a[..., 0], a[..., 2]))
-    hb = np.arctan2(b[..., 0], -b[..., 2])
-    vb = np.arctan2(b[..., 1], np.hypot(b[..., 0], b[..., 2]))
-    return np.stack([ha - hb, va - vb], -1)
+def _project(X_head, R_head_cam, pos, K, distortion, size_px):
+    """Camera px (n, 2) of head-frame points through the station lens; NaN behind or off the image."""
+    import cv2
+
+    Xc = (np.asarray(X_head, float) - pos) @ R_head_cam
+    q, _ = cv2.projectPoints(Xc.reshape(-1, 1, 3), np.zeros(3), np.zeros(3), np.asarray(K, float),
+                             np.asarray(distortion, float))
+    q = q.reshape(-1, 2)
+    W, H = size_px
+    bad = (Xc[:, 2] <= 0) | (q[:, 0] < 0) | (q[:, 0] > W - 1) | (q[:, 1] < 0) | (q[:, 1] > H - 1)
+    q[bad] = np.nan
+    return q
 
 
-def simulate_registration(render_display, true_display, positions, rng, *, focal_px: float,
-                          depths_m=REGISTRATION_DEPTHS_M, detector_noise_px: float = DETECTOR_NOISE_PX) -> list[dict]:
-    """Per (eye, position, depth, target): the measured misalignment vector (arcmin, horizontal and
-    vertical) and its true value. ``positions``: per eye a list of ``(reported_m, true_m)`` camera
-    positions; ``focal_px``: the station camera's focal length (its px per radian)."""
-    sd_rad = detector_noise_px / float(focal_px) * math.sqrt(2.0)  # target and overlay, each detected
-    out = []
-    for i, e in enumerate(EYES):
-        believed, true = render_display.screen(e), true_display.screen(e)
-        for k, (rep, tru) in enumerate(positions[e]):
-            rep, tru = np.asarray(rep, float), np.asarray(tru, float)
+def target_fraction(screen, K, size_px, *, display_fraction: float = 0.6, camera_fraction: float = 0.7):
+    """The targets' spread (across, down) as a fraction of the screen: ``display_fraction`` of it, or
+    less where the station camera's field (``camera_fraction`` of its half-angles) is narrower."""
+    d = float(screen.distance_from(np.zeros(3)))
+    half_disp = np.array([screen.width_px, screen.height_px]) * screen.pitch_m / 2 / d
+    half_cam = np.array(size_px, float) / 2 / np.array([K[0][0], K[1][1]], float)
+    return tuple(np.minimum(display_fraction, camera_fraction * half_cam / half_disp).tolist())
+
+
+def simulate_registration_capture(true_display, nominal_display, poses, K, distortion, size_px, rng, *,
+                                  depths_m=REGISTRATION_DEPTHS_M, detector_noise_px: float = DETECTOR_NOISE_PX):
+    """(target rows, dot rows) of :mod:`calibration.registration`. ``poses``: per eye a list of
+    ``(R_head_cam_true, position_true_m, position_reported_m, position_sd_m)``."""
+    targets, dots = [], []
+    for e, plist in poses.items():
+        scr, nom = true_display.screen(e), nominal_display.screen(e)
+        W, H = scr.width_px, scr.height_px
+        frac = target_fraction(nom, K, size_px)
+        gq = np.stack(np.meshgrid(np.linspace(0, W - 1, DOT_GRID[0]), np.linspace(0, H - 1, DOT_GRID[1])),
+                      -1).reshape(-1, 2)
+        for k, (R, pos, rep, sd) in enumerate(plist):
+            pos, rep = np.asarray(pos, float), np.asarray(rep, float)
+            c = _project(scr.seen_point(gq, pos), R, pos, K, distortion, size_px)
+            c = c + rng.normal(0.0, detector_noise_px, c.shape)
+            for qq, cc in zip(gq, c):
+                if np.all(np.isfinite(cc)):
+                    dots.append({"eye": e, "position": k, "display_u_px": qq[0], "display_v_px": qq[1],
+                                 "camera_u_px": cc[0], "camera_v_px": cc[1]})
             for z in depths_m:
-                X = field_targets(true, tru, z)
-                q = believed.seen_pixel(rep, X, unconverged="nan")
-                V = true.seen_point(q, tru)
-                ok = np.all(np.isfinite(q), axis=1) & (q[:, 0] >= 0) & (q[:, 0] <= believed.width_px - 1) & \
-                    (q[:, 1] >= 0) & (q[:, 1] <= believed.height_px - 1)
-                v_true = _angle_vec(V - tru, X - tru)
-                v_meas = v_true + rng.normal(0.0, sd_rad, v_true.shape)
-                for j in np.nonzero(ok)[0]:
-                    out.append({"eye": e, "position": k, "depth_m": float(z),
-                                "measured_arcmin": (v_meas[j] * RAD_TO_ARCMIN).tolist(),
-                                "true_arcmin": (v_true[j] * RAD_TO_ARCMIN).tolist()})
-    return out
+                X = field_targets(nom, rep, z, fraction=frac)
+                c = _project(X, R, pos, K, distortion, size_px)
+                c = c + rng.normal(0.0, detector_noise_px, c.shape)
+                for XX, cc in zip(X, c):
+                    if np.all(np.isfinite(cc)):
+                        targets.append({"eye": e, "position": k, "camera_x_m": rep[0], "camera_y_m": rep[1],
+                                        "camera_z_m": rep[2], "camera_position_sd_m": sd, "depth_m": z,
+                                        "target_x_m": XX[0], "target_y_m": XX[1], "target_z_m": XX[2],
+                                        "camera_u_px": cc[0], "camera_v_px": cc[1]})
+    return targets, dots

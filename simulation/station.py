@@ -189,7 +189,8 @@ def _map_view(scr, station, R, pos, rng, tmp, name):
 
 def simulate_station(headset: HeadsetProfile, user: UserProfile, station: StationProfile, out_dir, *,
                      seed: int = 0, force: bool = False, quiet: bool = False,
-                     png_compress_level: int = PNG_COMPRESS_LEVEL, on_intrinsics=None, near_field: bool = True) -> dict:
+                     png_compress_level: int = PNG_COMPRESS_LEVEL, on_intrinsics=None, near_field: bool = True,
+                     registration: bool = True) -> dict:
     """Render and write a full station capture into ``out_dir`` (atomically). Returns the truth.
     ``png_compress_level``: zlib level of the images (lossless at any level; a sweep's tasks, whose
     captures live for a second in a temporary folder, write 0: no compression).
@@ -198,7 +199,10 @@ def simulate_station(headset: HeadsetProfile, user: UserProfile, station: Statio
     before the display views, with the ChArUco detection of each written photo (the operator's
     check that its board is found: the same function on the same pixels as a detection in the
     written lossless PNG) when every photo has one. ``arcal demo`` has its camera calibrated from
-    them in its helper process while the display views are rendered."""
+    them in its helper process while the display views are rendered.
+
+    ``near_field``: write the wearer's near-field settings; ``registration``: write the unit's
+    registration photos (:mod:`simulation.registration`)."""
     rng = np.random.default_rng(seed)
     user_spaam, user_use = seat_user(user, station, seed, headset)
     W, H = station.camera_width_px, station.camera_height_px
@@ -283,6 +287,7 @@ def simulate_station(headset: HeadsetProfile, user: UserProfile, station: Statio
         maps = station.display_views == "maps"
         if maps:
             manifest["version"] = 2  # correspondence maps are a version-2 view
+        reg_poses = {e: [] for e in EYES}  # the registration photos' camera poses: (R, true, reported, sd)
         for eye in EYES:
             scr = display.screen(eye)
             dscene = new_scene((0.0, 0.0, 0.0))
@@ -321,6 +326,7 @@ def simulate_station(headset: HeadsetProfile, user: UserProfile, station: Statio
                     view["camera_position_sd_m"] = station.pose_position_sd_m
                     view["camera_rotation_sd_deg"] = float(np.degrees(station.pose_rotation_sd_rad))
                 manifest["display_views"].append(view)
+                reg_poses[eye].append((R_true, pos, pos_rep, station.pose_position_sd_m))
                 true_views.append({("map_x" if maps else "image"): view.get("map_x", name), "camera_position_m": pos,
                                    "camera_R_head_cam": R_true})
         # 3. SPAAM alignments of the simulated user
@@ -334,6 +340,20 @@ def simulate_station(headset: HeadsetProfile, user: UserProfile, station: Statio
                                         np.random.default_rng([int(seed), 13]))
             write_settings_csv(tmp / NEAR_FIELD_CSV, nf_rows)
             manifest["near_field"] = {"settings": NEAR_FIELD_CSV, "slip_sd_m": station.slip_sd_m}
+        # 5. the unit's registration photos: targets and the display's dot grid, at the design eye
+        # points and at the eyebox positions just visited
+        if registration:
+            from calibration.registration import write_registration
+            from simulation.registration import DETECTOR_NOISE_PX, simulate_registration_capture
+
+            rrng = np.random.default_rng([int(seed), 19])
+            for i, e in enumerate(EYES):
+                p0 = headset.design_eye_points_m()[i]
+                reg_poses[e].insert(0, (R_HEAD_CAM_FORWARD, p0, p0 + rrng.normal(0.0, station.pose_position_sd_m, 3),
+                                        station.pose_position_sd_m))
+            t_rows, d_rows = simulate_registration_capture(display, nominal, reg_poses, K, station.distortion,
+                                                           (W, H), rrng)
+            manifest["registration"] = {**write_registration(tmp, t_rows, d_rows), "detector_sd_px": DETECTOR_NOISE_PX}
         for w in writes:  # every image written (a failed write raises here)
             w.result()
         write_manifest_json(tmp, manifest)

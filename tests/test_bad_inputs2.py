@@ -179,8 +179,10 @@ def test_nan_in_a_calibration_is_refused(work, capsys):
 
 def test_a_good_calibration_scores_without_nan_or_warnings(work, capsys):
     """The control for the corpus above: the same file unchanged scores, every number finite, and a
-    version-1 file (``model`` a string) reads the same."""
-    rc, out, err = _run(["score", "--calibration", "good.json", "--out", "sc", "--analytic-only", "--json"], capsys)
+    version-1 file (``model`` a string) reads the same (with the same draws: the default seed is drawn
+    from the file's bytes, which differ)."""
+    rc, out, err = _run(["score", "--calibration", "good.json", "--out", "sc", "--analytic-only", "--json",
+                         "--seed", "0"], capsys)
     assert rc == 0, err
     rep = json.loads(out)
     assert "warnings" not in rep and err == ""
@@ -189,7 +191,8 @@ def test_a_good_calibration_scores_without_nan_or_warnings(work, capsys):
     v1 = good_calibration()
     v1.update(version=1, model="eye")
     (work / "v1.json").write_text(json.dumps(v1))
-    rc, out1, err = _run(["score", "--calibration", "v1.json", "--out", "sc1", "--analytic-only", "--json"], capsys)
+    rc, out1, err = _run(["score", "--calibration", "v1.json", "--out", "sc1", "--analytic-only", "--json",
+                          "--seed", "0"], capsys)
     assert rc == 0, err
     assert [r["disparity_error_arcmin"] for r in json.loads(out1)["results"]] == \
         [r["disparity_error_arcmin"] for r in rep["results"]]

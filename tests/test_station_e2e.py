@@ -59,7 +59,7 @@ def test_spaam_recovers_eyes_and_ipd(station, capsys):
     assert res["ipd_mm"] == pytest.approx(truth["user"]["ipd_m"] * 1e3, abs=0.5)
     cal = json.loads(out.read_text())
     assert cal["arcal"] == "calibration" and cal["display"] is not None
-    assert set(cal["inputs"]) == {"alignments", "display"}
+    assert set(cal["inputs"]) == {"alignments", "display", "near_field"}  # the capture's near-field settings
     # never overwritten without --force
     rc = main(["calibrate", "spaam", str(cap), "--display", str(d / "display.json"), "--out", str(out)])
     assert rc == 2

@@ -11,6 +11,7 @@ import pytest
 
 from arcal.conventions import EYES
 from arcal.errors import InputError
+from arcal.profiles import load_station
 
 
 def _world():
@@ -133,34 +134,69 @@ def test_unit_tolerance_false_flags_and_detection_rates():
     assert flagged[2.0] >= 0.85, flagged   # about 93 % expected on 12 judged parameters
 
 
+def _station_camera_model(st):
+    """The default station's camera as an mrcal model (its true intrinsics: OpenCV's model)."""
+    import mrcal
+
+    K = np.asarray(st.K)
+    dist = (list(st.distortion) + [0.0] * 8)[:8]
+    return mrcal.cameramodel(intrinsics=("LENSMODEL_OPENCV8", np.array([K[0, 0], K[1, 1], K[0, 2], K[1, 2]] + dist)),
+                             imagersize=(st.camera_width_px, st.camera_height_px))
+
+
+def _registration(h, drawn_with, seen_through, seed, *, noise_px=0.1):
+    """Registration measurements of overlays drawn with display ``drawn_with``, the station camera
+    seeing ``seen_through`` (the unit's true display) at the design eye points and 1 cm beside them."""
+    from calibration.registration import RegistrationCapture, measure_registration
+    from simulation.registration import simulate_registration_capture
+    from simulation.station import R_HEAD_CAM_FORWARD
+
+    st = load_station("default")
+    design = h.design_eye_points_m()
+    poses = {e: [(R_HEAD_CAM_FORWARD, design[i] + o, design[i] + o, 0.0) for o in ([0, 0, 0], [0.01, 0, 0])]
+             for i, e in enumerate(EYES)}
+    t, d = simulate_registration_capture(seen_through, h.nominal_display(), poses, st.K, st.distortion,
+                                         (st.camera_width_px, st.camera_height_px), np.random.default_rng(seed),
+                                         detector_noise_px=noise_px)
+    return measure_registration(RegistrationCapture(t, d, max(noise_px, 1e-9)), drawn_with,
+                                _station_camera_model(st), seed=seed)
+
+
+@pytest.mark.parametrize("name, bound_arcmin", [("hololens1", 0.005), ("northstar", 0.15), ("vr07", 0.05)])
+def test_registration_dot_grid_interpolation_error_is_small(name, bound_arcmin):
+    """Noise-free, the unit's own display file: what remains is the dot grid's interpolation error
+    (largest on northstar's reflector distortion), far below the detector's 0.46 arcmin per axis."""
+    from arcal.profiles import load_headset
+
+    h = load_headset(name)
+    m = _registration(h, h.true_display(), h.true_display(), 0, noise_px=0.0)
+    assert len(m) == 4 * 4 * 9  # every target measured: 2 eyes x 2 positions x 4 depths x 9
+    assert max(np.hypot(*x["measured_arcmin"]) for x in m) < bound_arcmin
+
+
 def test_registration_own_display_passes_and_another_units_fails():
     from arcal.report.verdicts import registration_verdict
-    from simulation.registration import simulate_registration
 
     h, _ = _world()
     unit = h.draw_unit(3, 0)
-    design = h.design_eye_points_m()
-    pos = {e: [(design[i], design[i]), (design[i] + [0.01, 0, 0], design[i] + [0.01, 0, 0])] for i, e in enumerate(EYES)}
-    sd = 0.1 / 1050 * math.sqrt(2) * 3437.75
-    own = registration_verdict(simulate_registration(unit.true_display(), unit.true_display(), pos,
-                                                     np.random.default_rng(1), focal_px=1050), tolerance_arcmin=2.0,
-                               detector_sd_arcmin=sd)
+    m = _registration(unit, unit.true_display(), unit.true_display(), 1)
+    # the stated noise is the noise: the mean square of noise-only vectors is 2 sd^2 (within 25 %;
+    # the estimate from 432 vectors has a 7 % sd)
+    ms = np.mean([np.sum(np.square(x["measured_arcmin"])) for x in m])
+    pred = np.mean([2 * x["noise_sd_arcmin"] ** 2 for x in m])
+    assert 0.75 * pred < ms < 1.25 * pred
+    own = registration_verdict(m, tolerance_arcmin=2.0)
     assert own["verdict"] == "pass"
     # the detector's noise only: the magnitudes' bias removed, below the noise's own mean length
-    # (sd * sqrt(pi / 2) = 0.58 arcmin)
-    assert all(r["misalignment_arcmin"] < sd * math.sqrt(math.pi / 2) for r in own["records"])
-    exact = simulate_registration(unit.true_display(), unit.true_display(), pos, np.random.default_rng(1),
-                                  focal_px=1050, detector_noise_px=0.0)
-    assert max(np.hypot(*m["measured_arcmin"]) for m in exact) < 1e-6  # the display's own file: exact
+    assert all(r["misalignment_arcmin"] < math.sqrt(pred) for r in own["records"])
     # another unit's display: 20 pairs of units drawn within tolerance differ by 2-9 arcmin RMS over the
     # field (5-95 % over 60 pairs, noise-free): most fail outright; a pair that happens to differ by less
     # than the tolerance may pass (its file would do)
     verdicts = []
     for k in range(20):
         a, b = h.draw_unit(11, 2 * k), h.draw_unit(11, 2 * k + 1)
-        verdicts.append(registration_verdict(simulate_registration(b.true_display(), a.true_display(), pos,
-                                                                   np.random.default_rng(k), focal_px=1050),
-                                             tolerance_arcmin=2.0, detector_sd_arcmin=sd)["verdict"])
+        verdicts.append(registration_verdict(_registration(a, b.true_display(), a.true_display(), k),
+                                             tolerance_arcmin=2.0)["verdict"])
     assert verdicts.count("fail") >= 17, verdicts
 
 

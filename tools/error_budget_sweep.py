@@ -30,7 +30,9 @@ from pathlib import Path
 
 import numpy as np
 
-HEADSETS = ("hololens1", "vr07")
+HEADSETS = ("hololens1", "vr07", "northstar")
+#: units drawn at these multiples of their [tolerance] (0: flawless), in turn over the tasks
+SCALES = (1.0, 0.0, 2.0)
 DEPTHS_M = (0.5, 1.0, 2.0)
 MODES = ("conventional", "fine-tuned", "gaze-contingent", "calibrated")
 
@@ -68,10 +70,12 @@ def _run_task(k: int) -> dict:
 
     rng = np.random.default_rng([20261214, k])
     hs_name = HEADSETS[k % len(HEADSETS)]
+    scale = SCALES[(k // len(HEADSETS)) % len(SCALES)]
     with tempfile.TemporaryDirectory(prefix="arcal-budget-") as td:
         td = Path(td)
         (td / "user.toml").write_text(_user_toml(k, rng))
-        headset = load_headset(hs_name).draw_unit(0, k)  # arcal station simulate --unit-seed k
+        # arcal station simulate --unit-seed k --tolerance-scale S
+        headset = load_headset(hs_name).draw_unit(0, k, tolerance_scale=scale)
         user = load_user(str(td / "user.toml"))
         station = load_station("default")
         simulate_station(headset, user, station, td / "cap", seed=1000 + k, quiet=True)
@@ -83,7 +87,12 @@ def _run_task(k: int) -> dict:
         unc, post = eyes.uncertainty, eyes.prior
         # --- the check: truth read only from here on
         t_headset, t_user, truth = load_capture_truth(td / "cap")
-        row = {"task": k, "headset": hs_name, "unit": k, "user_ipd_mm": t_user.ipd_m * 1e3,
+        # the verdicts, as `arcal score --capture` gives them (before truth is read)
+        from arcal.pipeline.verdicts import score_verdicts
+
+        verdicts = score_verdicts(cal, td / "calibration.json", capture=td / "cap", depths_m=DEPTHS_M,
+                                  tracker=TrackerSettings(), seed=k)
+        row = {"task": k, "headset": hs_name, "unit": k, "tolerance_scale": scale, "user_ipd_mm": t_user.ipd_m * 1e3,
                "user_nc_mm": t_user.model.nc_m * 1e3,
                "user_alpha_deg": [math.degrees(t_user.model.alpha_nasal_rad), math.degrees(t_user.model.alpha_inferior_rad)],
                "eye_position_mm": [x * 1e3 for x in truth["frames"]["eyes_origin_in_headset_m"]],
@@ -103,6 +112,9 @@ def _run_task(k: int) -> dict:
             sd = post.eyes[e].sd_m if post is not None else unc.eyes[e].sd_m
             row[f"C_{e}_sd_mm"] = (np.asarray(sd) * 1e3).tolist()
             row[f"C_{e}_display_sd_mm"] = (np.asarray(unc.eyes[e].display_sd_m) * 1e3).tolist()
+        row["verdicts"] = _compact_verdicts(verdicts)
+        row["unit_true"] = _true_departures(t_headset, load_headset(hs_name))
+        row["near_field"] = bool(cal["raw"].get("near_field"))
         row["ipd_error_mm"] = eyes.final_ipd_mm - t_user.ipd_m * 1e3
         row["ipd_sd_mm"] = post.ipd_sd_mm if post is not None else unc.ipd_sd_mm
         # scored against the capture's truth, analytic, as `arcal score --capture --analytic-only`
@@ -113,14 +125,52 @@ def _run_task(k: int) -> dict:
                                        rng=np.random.default_rng([k, 7]))
         ev = evaluate(configs, true_viewer=t_user.viewer(), true_display=t_headset.true_display(), depths_m=DEPTHS_M,
                       seed=k, rendered=False, quiet=True, pictures=False)
+        # the floor: the calibrated mode's renderer with every parameter known (the true eyes and
+        # display) and no adjustment at use, the same tracker: what no calibration can go below
+        from arcal.modes import render_config
+
+        floor_cfg = render_config("calibrated", viewer=t_user.viewer(), display=t_headset.true_display(),
+                                  true_viewer=None, true_display=t_headset.true_display(), tracker=tracker,
+                                  notes=("floor",))
+        fl = evaluate({"calibrated": floor_cfg}, true_viewer=t_user.viewer(),
+                      true_display=t_headset.true_display(), depths_m=DEPTHS_M, seed=k, rendered=False, quiet=True,
+                      pictures=False)
         row["scores"] = [{"mode": r["mode"], "depth_m": r["depth_m"], "disparity_error_arcmin": r["disparity_error_arcmin"],
                           "misalignment_left_arcmin": r["misalignment_left_arcmin"],
                           "misalignment_right_arcmin": r["misalignment_right_arcmin"]} for r in ev.records]
+        row["scores"] += [{"mode": "floor", "depth_m": r["depth_m"], "disparity_error_arcmin": r["disparity_error_arcmin"],
+                           "misalignment_left_arcmin": r["misalignment_left_arcmin"],
+                           "misalignment_right_arcmin": r["misalignment_right_arcmin"]} for r in fl.records]
         pred = predict_alignment(cal, DEPTHS_M, tracker=tracker, seed=k, slip_sd_m=station.slip_sd_m)
         row["predicted"] = [{"depth_m": p["depth_m"], "disparity_error_arcmin": p["disparity_error_arcmin"],
                              "ci95": p["disparity_error_ci95_arcmin"],
                              "misalignment_ci95": p["misalignment_ci95_arcmin"]} for p in pred]
     return row
+
+
+def _compact_verdicts(v: dict) -> dict:
+    """The verdicts' fields the summary counts."""
+    tol, reg, w = v["unit"]["tolerance"], v["unit"]["registration"], v["wearer"]
+    return {"tolerance": {"verdict": tol["verdict"], "out_of_tolerance": tol.get("out_of_tolerance", []),
+                          "judged": [p["name"] for p in tol.get("parameters", []) if p["verdict"] != "not judged"]},
+            "registration": {"verdict": reg["verdict"],
+                             "records": [{k: r[k] for k in ("depth_m", "misalignment_arcmin", "misalignment_ci95_arcmin")}
+                                         for r in reg.get("records", [])]},
+            "wearer": {"verdict": w["verdict"], "records": w.get("records", [])}}
+
+
+def _true_departures(unit, datasheet) -> dict:
+    """The unit's true departures from its datasheet in tolerance sd, per parameter of the
+    within-tolerance verdict (the same map, applied to the true screens)."""
+    from arcal.conventions import EYES
+    from arcal.report.verdicts import TOLERANCE_PARAMETERS, _departure_map, _tolerance_sd
+
+    disp = unit.true_display()
+    eyes = {e: {"center_m": s.center_m.tolist(), "R_head_screen": s.R_head_screen.tolist(), "pitch_m": s.pitch_m}
+            for e, s in zip(EYES, disp.screens)}
+    x, _, d_nom = _departure_map(datasheet.nominal_display(), eyes)
+    t = _tolerance_sd(datasheet.tolerance, d_nom)
+    return {n: float(x[i] / t[i]) for i, n in enumerate(TOLERANCE_PARAMETERS) if t[i] > 0}
 
 
 def _done(path: Path) -> set:

@@ -3,10 +3,10 @@ display file and, in simulation, the capture: the unit's (within tolerance; regi
 station camera) and the wearer's (``predict alignment``'s budget).
 
 The datasheet the unit is judged against is the headset profile the capture names (its file, never
-the simulated unit in truth.json). The registration photos are simulated from the capture's truth
-(:mod:`simulation.registration`, with the detector's noise): the station camera at the design eye
-points and at the eyebox positions the display views were taken from, the renderer using the
-positions the rig reported.
+the simulated unit in truth.json). The registration is measured from the capture's registration
+photos (:mod:`calibration.registration`: targets and the display's dot grid seen by the station
+camera at the design eye points and at the eyebox positions the rig visits), with the overlays the
+display file draws from the positions the rig reported. Nothing here reads truth.json.
 """
 
 from __future__ import annotations
@@ -75,6 +75,49 @@ def _display_raw(calibration: dict, display_path) -> tuple[dict | None, str]:
     return {"eyes": eyes, "screen_cross_covariance": raw.get("display_cross_covariance")}, "calibration.json display"
 
 
+def _station_camera(disp_raw: dict, disp_src: str):
+    """The station camera's model that the display file records (``inputs.camera``; a relative path
+    from the file's folder, then from the working folder), or None."""
+    from calibration.camera import load_cameramodel
+
+    rec = ((disp_raw.get("inputs") or {}).get("camera") or {}).get("path")
+    if not rec:
+        return None
+    for p in ([Path(disp_src).parent / rec] if not Path(rec).is_absolute() and Path(disp_src).is_file() else []) + \
+            [Path(rec)]:
+        if p.is_file():
+            return load_cameramodel(p, field="inputs.camera")
+    return None
+
+
+def _registration(cap, disp_raw, disp_src: str, tolerance_arcmin: float, seed: int) -> dict:
+    """The unit's registration verdict from the capture's registration photos, or why not judged."""
+    from arcal.calfile import display_from_dict
+    from arcal.report.verdicts import registration_verdict
+    from calibration.registration import measure_registration, read_registration
+
+    def not_judged(reason):
+        return {"verdict": "not judged", "records": [], "reason": reason}
+
+    if cap is None or cap.registration is None:
+        return not_judged("needs the station's registration photos (a capture with [registration]: --capture)")
+    if disp_raw is None:
+        return not_judged("no display measurement")
+    model = _station_camera(disp_raw, disp_src)
+    if model is None:
+        return not_judged("the display file records no station camera model (inputs.camera) that can be read")
+    t_path, d_path, det_px = cap.registration
+    reg = read_registration(t_path, d_path, detector_sd_px=det_px)
+    render = display_from_dict(disp_raw["eyes"], source=disp_src, prefix="eyes.")
+    meas = measure_registration(reg, render, model, seed=seed)
+    pos_sd = max((float(r["camera_position_sd_m"]) for r in reg.targets), default=0.0)
+    # the rig's position error as an angle at the nearest targets (0.3 m): an upper bound
+    res = registration_verdict(meas, tolerance_arcmin=tolerance_arcmin, pose_sd_arcmin=pos_sd / 0.3 * RAD_TO_ARCMIN,
+                               display_source=disp_src)
+    res["photos"] = str(t_path.parent)
+    return res
+
+
 def score_verdicts(calibration: dict, calibration_path, *, capture=None, display_path=None, tolerance_arcmin=2.0,
                    tolerance_jnd=1.0, depths_m=(0.5, 1.0, 1.5, 2.0), tracker=None, seed: int = 0,
                    truth_draws: int | None = None) -> dict:
@@ -104,34 +147,8 @@ def score_verdicts(calibration: dict, calibration_path, *, capture=None, display
     else:
         unit["tolerance"] = unit_tolerance_verdict(disp_raw, headset)
         unit["tolerance"]["display"] = disp_src
-    # registration: the station camera's photos of overlays drawn with the display file
-    if cap is None or headset is None or disp_raw is None:
-        unit["registration"] = {"verdict": "not judged", "records": [],
-                                "reason": "needs the station's registration photos (in simulation: --capture)"}
-    else:
-        from simulation.registration import DETECTOR_NOISE_PX, simulate_registration
-        from simulation.truth import load_capture_truth
-
-        unit_true, _, truth = load_capture_truth(capture)
-        render = display_from_dict(disp_raw["eyes"], source=disp_src, prefix="eyes.")
-        design = headset.design_eye_points_m()
-        tv = truth.get("display_views") or []
-        positions = {e: [(design[i], design[i])] for i, e in enumerate(EYES)}
-        for k, v in enumerate(cap.display_views):
-            if v.has_pose and k < len(tv):
-                positions[v.eye].append((np.asarray(v.camera_position_m, float),
-                                         np.asarray(tv[k]["camera_position_m"], float)))
-        focal = float(np.asarray(truth["camera_K"])[0][0])
-        rng = np.random.default_rng([int(seed), 17])
-        meas = simulate_registration(render, unit_true.true_display(), positions, rng, focal_px=focal)
-        det_sd = DETECTOR_NOISE_PX / focal * math.sqrt(2.0) * RAD_TO_ARCMIN
-        pos_sd = max((float(v.camera_position_sd_m or 0.0) for v in cap.display_views if v.has_pose), default=0.0)
-        unit["registration"] = registration_verdict(meas, tolerance_arcmin=tolerance_arcmin,
-                                                    detector_sd_arcmin=det_sd,
-                                                    pose_sd_arcmin=pos_sd / 0.3 * RAD_TO_ARCMIN,
-                                                    display_source=disp_src)
-        unit["registration"]["simulated"] = ("photos simulated from the capture's truth with the detector's noise "
-                                             f"({DETECTOR_NOISE_PX:g} px per axis per detection)")
+    # registration: the station camera's photos of targets and of the display's dots (the capture's)
+    unit["registration"] = _registration(cap, disp_raw, disp_src, tolerance_arcmin, seed)
     # the wearer: the calibration's own prediction
     wearer = {"verdict": "not judged", "records": [], "reason": "the calibration has no measured display"}
     if calibration.get("display") is not None and raw.get("display_covariance"):

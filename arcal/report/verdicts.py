@@ -222,28 +222,28 @@ def unit_tolerance_verdict(display_raw: dict, headset) -> dict:
 # -- the unit: registration ----------------------------------------------------------------------------
 
 
-def registration_verdict(measurements, *, tolerance_arcmin: float, detector_sd_arcmin: float,
+def registration_verdict(measurements, *, tolerance_arcmin: float, detector_sd_arcmin: float = 0.0,
                          pose_sd_arcmin: float = 0.0, display_source: str = "") -> dict:
     """Per depth, the RMS misalignment (arcmin) of the station's registration photos
-    (:func:`simulation.registration.simulate_registration`'s measured vectors) with its 95 %
-    interval, and the verdict against ``tolerance_arcmin``. ``detector_sd_arcmin``: the measured
-    vector's noise per axis (both detections); ``pose_sd_arcmin``: the rig's pose sd, common to a
-    position's targets."""
+    (:func:`calibration.registration.measure_registration`'s vectors) with its 95 % interval, and the
+    verdict against ``tolerance_arcmin``. A vector's noise sd per axis is its ``noise_sd_arcmin``
+    (else ``detector_sd_arcmin``); ``pose_sd_arcmin``: the rig's pose sd, common to a position's
+    targets."""
     by = {}
     for m in measurements:
         by.setdefault(float(m["depth_m"]), []).append(m)
     records = []
-    s2 = detector_sd_arcmin ** 2
     for z in sorted(by):
         ms = by[z]
         v = np.array([m["measured_arcmin"] for m in ms])
+        s2 = np.array([float(m.get("noise_sd_arcmin", detector_sd_arcmin)) ** 2 for m in ms])
         sq = np.sum(v ** 2, axis=1)
         n = len(ms)
         n_pos = len({(m["eye"], m["position"]) for m in ms})
         # the RMS misalignment with the noise's share removed: E|v + n|^2 = |v|^2 + 2 sd^2 (2-D), and
         # the variance of |v + n|^2 is 4 |v|^2 sd^2 + 4 sd^4; the rig's pose sd moves a position's
         # targets together (its share of the mean square: 2 |v| sd_pose per position, first order)
-        ms2 = float(np.mean(sq) - 2 * s2)
+        ms2 = float(np.mean(sq - 2 * s2))
         var = float(np.mean(4 * np.clip(sq - 2 * s2, 0.0, None) * s2 + 4 * s2 ** 2)) / n
         var += float(np.mean(np.clip(sq - 2 * s2, 0.0, None))) * 4 * pose_sd_arcmin ** 2 / max(n_pos, 1)
         half = 1.96 * math.sqrt(var)
