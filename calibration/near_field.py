@@ -366,12 +366,15 @@ def with_near_field(cal, rows, display, eye_model, *, slip_sd_m: float = 0.0, so
         J, N6 = np.asarray(post.joint_jacobian, float), np.asarray(post.joint_noise_cov_m2, float)
     else:
         ue = [unc.eyes[e] for e in EYES]
-        if any(u.display_jacobian is None for u in ue):
+        # a SPAAM model that does not use the display (a DLT) fits centres that do not respond to it
+        free = unc.display_propagated is False
+        if any(u.display_jacobian is None for u in ue) and not free:
             raise InputError("the near-field step needs the centres' response to the display (recalibrate the "
                              "display with this arcal)", source=source or None, field="near_field")
         C = np.concatenate([cal.eyes[e].rotation_center_m for e in EYES])
         J = np.zeros((6, 14))
-        J[:3, :7], J[3:, 7:] = (np.asarray(u.display_jacobian, float).reshape(3, 7) for u in ue)
+        J[:3, :7], J[3:, 7:] = (np.zeros((3, 7)) if u.display_jacobian is None else
+                                np.asarray(u.display_jacobian, float).reshape(3, 7) for u in ue)
         N6 = np.zeros((6, 6))
         N6[:3, :3], N6[3:, 3:] = (np.asarray(u.noise_cov_m2, float).reshape(3, 3) for u in ue)
     screens = [display.screens[e] for e in EYES]

@@ -149,7 +149,7 @@ def cmd_demo(args) -> int:
     st = report["station"]
     text = (f"station: display distance {st['display_distance_m']:.4f} m (true {st['display_distance_true_m'][0]:.4f} / "
             f"{st['display_distance_true_m'][1]:.4f}), IPD {st['ipd_mm']:.2f} mm (true {st['ipd_true_mm']:.2f}), "
-            f"SPAAM model {st['spaam_models']['left']}\n" + _print_results(report) +
+            f"SPAAM model {st['spaam_models']['left']}\n" + _print_results(report) + _verdicts_text(report) +
             f"\n{report['summary']}\nwrote {args.out}/report.html, report.json, calibration.json in {dt:.1f} s")
     return emit({"out": args.out, "seconds": dt, **report}, args, text)
 

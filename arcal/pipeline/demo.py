@@ -353,9 +353,21 @@ def run_demo(out, *, headset: HeadsetProfile, user: UserProfile, station: str = 
             # and what the calibration computed (not detected and refitted again): the helper makes
             # it while this process scores. Same report; without a helper, here.
             quality = _submit_quality(helper, tmp, quality_known(disp, eyes))
+            # the sign-off: the unit's verdicts (its display against the datasheet; registration from
+            # the capture's photos) and the wearer's (the calibration's budget)
+            from arcal.pipeline.report import DEFAULT_TOLERANCE_ARCMIN, DEFAULT_TOLERANCE_JND
+            from arcal.pipeline.verdicts import score_verdicts
+
+            t0 = time.perf_counter()
+            verdicts = score_verdicts(calibration, tmp / "calibration.json", capture=tmp / "capture",
+                                      tolerance_arcmin=DEFAULT_TOLERANCE_ARCMIN, tolerance_jnd=DEFAULT_TOLERANCE_JND,
+                                      depths_m=DEFAULT_DEPTHS_M, tracker=tracker, seed=seed)
+            timings["verdicts"] = time.perf_counter() - t0
             report = _score_into(tmp, headset=headset, user=user, calibration=calibration, modes=DEFAULT_MODES,
                                  depths_m=DEFAULT_DEPTHS_M, tracker=tracker, ipd_setting_m=user.ipd_setting_m,
-                                 seed=seed, rendered=True, timings=timings, extra={"station": station_summary},
+                                 seed=seed, rendered=True, timings=timings,
+                                 extra={"station": station_summary, "verdicts": verdicts,
+                                        "tolerance": {"arcmin": DEFAULT_TOLERANCE_ARCMIN, "jnd": DEFAULT_TOLERANCE_JND}},
                                  quiet=quiet, tuning_noise_arcmin=tuning_noise_arcmin, quality=quality, helper=helper)
         except BaseException:
             if helper is not None:  # it may be writing into tmp, which is about to go: stopped, waited for

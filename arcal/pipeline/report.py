@@ -513,6 +513,10 @@ def write_report(folder: Path, ev: Evaluation, *, setup: dict, timings_s: dict, 
               "display_arcmin_per_px": ev.display_arcmin_per_px}
     if extra:
         report.update(extra)
+    if report.get("verdicts"):
+        from arcal.report.verdict import versus_signoff
+
+        v["versus_signoff"] = versus_signoff(v, report["verdicts"])
     report["calibration_quality"] = _strip_private({k: v for k, v in quality.items() if k != "_cal"})
     # the files as the reader will find them: inside the report folder relative to it (the folder is
     # being built under a temporary name), others as given

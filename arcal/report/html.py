@@ -157,7 +157,66 @@ def _interval(v, iv, digits=2) -> str:
     return f"{_e(_num(v, digits))} <span class='iv'>[{_e(_num(iv[0], digits))}, {_e(_num(iv[1], digits))}]</span>"
 
 
-def _verdict_html(v: dict) -> str:
+def _st(status: str) -> str:
+    return f"<span class='st {_e(status.replace(' ', ''))}'>{_e(status)}</span>"
+
+
+def _signoff_html(report: dict) -> str:
+    """The sign-off: the unit's verdicts (within tolerance; registration by the station camera) and
+    the wearer's, apart (report.json ``verdicts``)."""
+    v = report.get("verdicts")
+    if not v:
+        return ""
+    u, w = v["unit"], v["wearer"]
+    t, r = u["tolerance"], u["registration"]
+    serial = report.get("unit_serial")
+    parts = [f"<section class='verdictbox'><h2 id='signoff'>Sign-off{' of unit ' + _e(serial) if serial else ''}</h2>"]
+    # the unit: within tolerance
+    parts.append(f"<h3>The unit: within tolerance {_st(t['verdict'])}</h3>")
+    if t.get("reason"):
+        parts.append(f"<p>{_e(t['reason'])}</p>")
+    if t.get("parameters"):
+        rows = [[_e(p["name"]), f"{_num(p['departure'], 3)} {_e(p['unit'])}",
+                 f"[{_num(p['ci95'][0], 3)}, {_num(p['ci95'][1], 3)}]", f"{_num(p['limit'], 3)}", _st(p["verdict"])]
+                for p in t["parameters"]]
+        parts.append(_table(rows, ["parameter", "departure from the datasheet", "95 % interval", "limit (±)", "verdict"],
+                            raw_cols=(4,)))
+        j = t["joint"]
+        parts.append(f"<p>Jointly: chi-square {j['statistic']:.1f} on {j['dof']} parameters (limit {j['threshold']:.1f}). "
+                     f"{_e(t['criterion'])}.</p>")
+    # the unit: registration
+    parts.append(f"<h3>The unit: registration {_st(r['verdict'])}</h3>")
+    if r.get("reason"):
+        parts.append(f"<p>{_e(r['reason'])}</p>")
+    if r.get("records"):
+        rows = [[_num(x["depth_m"]), _interval(x["misalignment_arcmin"], x["misalignment_ci95_arcmin"]),
+                 _num(x["p95_arcmin"]), f"{x['n_targets']} / {x['n_positions']}", _st(x["status"])] for x in r["records"]]
+        parts.append(_table(rows, ["depth (m)", "RMS misalignment (arcmin)", "p95 (arcmin)", "targets / positions",
+                                   "verdict"], raw_cols=(1, 4)))
+        parts.append(f"<p>Display file: {_e(r.get('display', ''))}. {_e(r['criterion'])}.</p>")
+    # the wearer
+    parts.append(f"<h3>The wearer {_st(w['verdict'])}</h3>")
+    if w.get("reason"):
+        parts.append(f"<p>{_e(w['reason'])}</p>")
+    if w.get("records"):
+        rows = [[_num(x["depth_m"]), _interval(x["disparity_error_arcmin"], x["disparity_error_ci95_arcmin"]),
+                 _num(x["jnd"]), _interval(x["misalignment_left_arcmin"], x["misalignment_left_ci95_arcmin"]),
+                 _interval(x["misalignment_right_arcmin"], x["misalignment_right_ci95_arcmin"]), _st(x["status"])]
+                for x in w["records"]]
+        parts.append(_table(rows, ["depth (m)", "predicted |disparity error| (arcmin)", "JND",
+                                   "misalignment left (arcmin)", "misalignment right (arcmin)", "verdict"],
+                            raw_cols=(1, 3, 4, 5)))
+        parts.append(f"<p>{_e(w['criterion'])}" + (" The near-field step was made." if w.get("near_field") else
+                                                   " No near-field step was made.") + "</p>")
+    redo = [(what, x["redo"]) for what, x in (("unit tolerance", t), ("registration", r), ("wearer", w)) if x.get("redo")]
+    if redo:
+        parts.append("<p><b>What to redo:</b></p><ul>" + "".join(f"<li><b>{_e(a)}</b>: {_e(b)}</li>" for a, b in redo)
+                     + "</ul>")
+    parts.append("</section>")
+    return "".join(parts)
+
+
+def _verdict_html(v: dict, *, signed_off: bool = False) -> str:
     if not v:
         return ""
     overall = v["overall"]
@@ -186,8 +245,12 @@ def _verdict_html(v: dict) -> str:
     scorer_txt = ("the analytic scorer (projection through the true display; no rendering: this report was made with "
                   "--analytic-only)" if scorer == "analytic" else
                   "the rendered scorer (pyrender images of the eye camera, OpenCV dot detection)")
-    return (f"<section class='verdictbox {overall.replace(' ', '')}'><h2 id='verdict'>Verdict: "
-            f"<span class='st {overall.replace(' ', '')}'>{_e(overall.upper())}</span></h2>"
+    title = "Scored in this simulated world (point values)" if signed_off else "Verdict"
+    versus = v.get("versus_signoff") or []
+    versus_html = ("<p><b>Where the table and the sign-off disagree:</b></p><ul>" +
+                   "".join(f"<li>{_e(x)}</li>" for x in versus) + "</ul>") if versus else ""
+    return (f"<section class='verdictbox {overall.replace(' ', '')}'><h2 id='verdict'>{title}: "
+            f"<span class='st {overall.replace(' ', '')}'>{_e(overall.upper())}</span></h2>{versus_html}"
             f"<p><b>Judged:</b> the <b>{_e(v['mode'])}</b> mode ({_e(v['mode_reason'])}). "
             f"<b>Tolerance:</b> {_e(v['criterion'])}. <b>Interval:</b> {_e(v['interval_source'])}. "
             f"<b>Measured by</b> {_e(scorer_txt)}.</p>{table}"
@@ -411,7 +474,7 @@ def render_html(report: dict, *, plots: bytes, pictures: dict, quality: dict | N
         items = "".join(f"<li>{_e(s.strip().rstrip('.'))}</li>" for s in rest.split(";")[:-1] + [main_part])
     summary_html = (f"<p>{_e(head)}:</p><ul>{items}</ul>" + (f"<p>{_e(tail)}</p>" if tail else "")) if rest else f"<p>{_e(summary)}</p>"
     notes = "".join(f"<li><b>{_e(m)}</b>: {_e('; '.join(n))}</li>" for m, n in report.get("mode_notes", {}).items())
-    nav = ("<nav><a href='#verdict'>verdict</a><a href='#setup'>set-up</a><a href='#quality'>calibration quality</a>"
+    nav = ("<nav>" + ("<a href='#signoff'>sign-off</a>" if report.get("verdicts") else "") + "<a href='#verdict'>verdict</a><a href='#setup'>set-up</a><a href='#quality'>calibration quality</a>"
            "<a href='#results'>results</a><a href='#plots'>plots</a>"
            + ("<a href='#pictures'>pictures</a>" if pictures else "") + "<a href='#provenance'>provenance</a></nav>")
     return f"""<!doctype html>
@@ -421,7 +484,8 @@ def render_html(report: dict, *, plots: bytes, pictures: dict, quality: dict | N
 <h1>{_e(title)}</h1>
 <p class="sub">{_e(date)}</p>
 {nav}
-{_verdict_html(report.get('verdict'))}
+{_signoff_html(report)}
+{_verdict_html(report.get('verdict'), signed_off=bool(report.get('verdicts')))}
 <h2 id="summary">Summary</h2>{summary_html}
 {_setup_html(setup)}
 <h3>What each mode renders with</h3><ul>{notes}</ul>

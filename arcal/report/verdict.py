@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import math
 
-__all__ = ["verdict", "folded_interval", "folded_normal_ppf"]
+__all__ = ["verdict", "folded_interval", "folded_normal_ppf", "versus_signoff"]
 
 PASS, FAIL, MARGINAL, UNSCORED = "pass", "fail", "marginal", "not scored"
 
@@ -73,6 +73,8 @@ def verdict(results, *, tolerance_arcmin: float, tolerance_jnd: float, uncertain
     """The verdict dict: ``mode`` judged, ``overall``, ``tolerance_*``, ``interval_source``, and
     ``depths``: per depth the values, intervals and ``status``; ``modes``: every mode's status per
     depth on its point values (for comparison)."""
+    from arcal.perception import jnd_between
+
     uncertainty = uncertainty or {}
     scored = [r for r in results if r.get("disparity_error_arcmin") is not None]
     modes = list(dict.fromkeys(r["mode"] for r in results))
@@ -95,8 +97,9 @@ def verdict(results, *, tolerance_arcmin: float, tolerance_jnd: float, uncertain
         u = uncertainty.get(d, {}) if mode == "calibrated" else {}
         sd_disp = u.get("disparity_sd_arcmin")
         dis = folded_interval(r["disparity_error_arcmin"], sd_disp)
-        per_arcmin = r["jnd"] / r["disparity_error_arcmin"] if r["disparity_error_arcmin"] > 0 else 0.0
-        jnd = (dis[0] * per_arcmin, dis[1] * per_arcmin) if sd_disp else (r["jnd"], r["jnd"])
+        # the interval's ends through the JND function (not linearly: JND is not proportional to arcmin)
+        jnd = ((float(jnd_between(0.0, dis[0])), float(jnd_between(0.0, dis[1]))) if sd_disp
+               else (r["jnd"], r["jnd"]))
         mis = {}
         for e in ("left", "right"):
             mis[e] = folded_interval(r[f"misalignment_{e}_arcmin"], (u.get("misalignment_sd_arcmin") or {}).get(e))
@@ -133,10 +136,30 @@ def verdict(results, *, tolerance_arcmin: float, tolerance_jnd: float, uncertain
         "criterion": (f"each eye's misalignment ≤ {tolerance_arcmin:g} arcmin and the disparity error ≤ "
                       f"{tolerance_jnd:g} JND, at every depth; pass when the whole 95 % interval is within, fail when "
                       "it is all beyond, marginal otherwise"),
-        "interval_source": ("95 % interval from the SPAAM eye-position uncertainty (calibration.json "
-                            "eye_position_sd_m) propagated to first order through the measured display, around the "
-                            "measured value" if has_sd else
+        "interval_source": ("95 % interval from the eye centres' sd alone (calibration.json rotation_center_sd_m, "
+                            "each coordinate and eye independent) propagated to first order through the measured "
+                            "display, folded around the scored value; the sign-off verdicts above carry the full "
+                            "budget" if has_sd else
                             "no calibration uncertainty available: the interval is the measured value alone"),
         "scorer": (scored[0].get("scorer", "rendered") if scored else None),
         "depths": rows, "modes": matrix,
     }
+
+
+def versus_signoff(scored_verdict: dict, verdicts: dict) -> list[str]:
+    """Sentences where the scored point values (this verdict's depths) and the sign-off's wearer
+    verdict (:func:`arcal.report.verdicts.wearer_verdict`) disagree at a depth, saying why."""
+    wearer = {float(r["depth_m"]): r for r in (verdicts.get("wearer") or {}).get("records", [])}
+    out = []
+    for x in scored_verdict.get("depths", []):
+        w = wearer.get(float(x["depth_m"]))
+        if w is None or x["status"] == UNSCORED or x["status"] == w["status"]:
+            continue
+        lo, hi = w["disparity_error_ci95_arcmin"]
+        out.append(f"at {x['depth_m']:g} m the scored values {x['status']} (disparity "
+                   f"{x['disparity_error_arcmin']:.2f} arcmin, misalignment {x['misalignment_left_arcmin']:.2f} / "
+                   f"{x['misalignment_right_arcmin']:.2f}) while the wearer's verdict is {w['status']} (predicted "
+                   f"{w['disparity_error_arcmin']:.2f} [{lo:.2f}, {hi:.2f}] arcmin): the table is one draw of this "
+                   "simulated world, scored against its truth; the verdict judges every truth the calibration allows "
+                   "(its 95 % range), which a real station has in place of a truth")
+    return out
