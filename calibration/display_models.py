@@ -11,7 +11,9 @@ on the views as correspondences (a ChArUco photo's corners are a sparse map).
 - with views at three or more eyebox positions: by held-out views, the positions split into up to
   three folds; each model is fitted without a fold and predicts its views' correspondences (at the
   views' given poses); the simplest model whose held-out RMS is within :data:`AUTO_MARGIN` of the
-  best's is chosen;
+  best's is chosen, passing over a model that misfits the views it was fitted to (below) while
+  another does not (three folds can rank a distorted surface beside a swimming one whose fit is
+  eight times closer);
 - otherwise (or where a held-out view has no pose to predict from): by the Bayesian information
   criterion on the fits to every view, ``n ln(RSS / n) + k ln n``.
 
@@ -199,8 +201,15 @@ def _folds(views):
     return [[v for v in views if v.has_pose and _key(v) == k] for k in pick]
 
 
-def _choose(eye, views, model, size_px, size_m, candidates, fits, progress):
-    """(chosen model, the choice's record): held-out views where the positions allow, else BIC."""
+def _is_misfit(fit, floor_px) -> bool:
+    """Whether a fit's RMS is far above the detector's noise (module notes)."""
+    return fit.rms_px > MISFIT_FACTOR * floor_px and fit.rms_px > floor_px + MISFIT_MARGIN_PX
+
+
+def _choose(eye, views, model, size_px, size_m, candidates, fits, progress, floor_px=None):
+    """(chosen model, the choice's record): held-out views where the positions allow, else BIC. A
+    model that misfits the views it was fitted to (:func:`_is_misfit` against ``floor_px``) is not
+    chosen while another does not: it misses structure the held-out folds are too few to show."""
     from calibration.display_optics import fit_display_model
 
     from dataclasses import replace
@@ -232,9 +241,15 @@ def _choose(eye, views, model, size_px, size_m, candidates, fits, progress):
         scored = {m: t["heldout_rms_px"] for m, t in table.items() if t.get("heldout_rms_px") is not None}
         if scored:
             best = min(scored.values())
-            chosen = next(m for m in candidates if m in scored and scored[m] <= best * (1 + AUTO_MARGIN))
+            fitting = [m for m in candidates if m in scored and not (floor_px and _is_misfit(fits[m], floor_px))]
+            pool = fitting or [m for m in candidates if m in scored]
+            chosen = next((m for m in pool if scored[m] <= best * (1 + AUTO_MARGIN)), min(pool, key=scored.get))
+            misfits = [m for m in candidates if m in scored and m not in pool]
             why = (f"held-out views ({len(folds)} eyebox positions, each predicted by a fit to the others): "
                    + ", ".join(f"{m} {scored[m]:.3f} px" for m in candidates if m in scored)
+                   + (f"; {', '.join(misfits)} misfit the views they were fitted to (RMS "
+                      + ", ".join(f"{fits[m].rms_px:.3g}" for m in misfits) + f" px against the noise's {floor_px:.3g})"
+                      if misfits else "")
                    + f"; {chosen} is the simplest within {AUTO_MARGIN:.0%} of the best")
             return chosen, {"method": "held-out", "folds": len(folds), "models": table, "reason": why}
     for m in candidates:
@@ -269,6 +284,10 @@ def measure_display_models(capture, model, *, optics: str = "plane", progress=No
         for e in EYES:
             _check_misfit(e, getattr(meas, e), CHARUCO_NOISE_PX * math.sqrt(2.0), "plane", warnings)
         return out
+    if optics == "auto" and classic and detections is None:  # detected once: the choice and the plane's fit
+        from calibration.display import detect_display_views
+
+        detections = detect_display_views(capture, progress=progress)
     per_eye = views_as_correspondences(capture, detections=detections, progress=progress)
     fits, choice = {}, {}
     for eye, views in per_eye.items():
@@ -291,7 +310,7 @@ def measure_display_models(capture, model, *, optics: str = "plane", progress=No
             raise DegenerateError(f"{eye} eye: no display model could be fitted")
         if optics == "auto":
             chosen, rec = _choose(eye, views, model, capture.display_size_px, capture.display_size_m,
-                                  [m for m in OPTICS_MODELS if m in fitted], fitted, progress)
+                                  [m for m in OPTICS_MODELS if m in fitted], fitted, progress, _floor_px(views))
         else:
             chosen, rec = optics, {"method": "given"}
         fits[eye] = fitted[chosen]
@@ -299,12 +318,22 @@ def measure_display_models(capture, model, *, optics: str = "plane", progress=No
         warnings.extend(fitted[chosen].warnings)
         _check_misfit(eye, fitted[chosen], _floor_px(views), chosen, warnings)
     chosen_all = sorted({c["chosen"] for c in choice.values()})
+    if optics == "auto" and classic and chosen_all == ["plane"]:
+        # the data chose the plane: the plane's own measurement (both eyes jointly, the camera's
+        # intrinsics propagated), as --optics plane gives it, with the choice's record
+        meas = measure_display(capture, model, progress=progress, detections=detections,
+                               propagate_intrinsics=propagate_intrinsics)
+        plane_warnings = [w for w in warnings if "cannot be fitted" in w]
+        for e in EYES:
+            _check_misfit(e, getattr(meas, e), CHARUCO_NOISE_PX * math.sqrt(2.0), "plane", plane_warnings)
+        return OpticsMeasurement({"left": meas.left, "right": meas.right}, "plane", choice, plane_warnings,
+                                 meas.intrinsics_cov, meas.detections, meas)
     return OpticsMeasurement(fits, chosen_all[0] if len(chosen_all) == 1 else "per-eye", choice, warnings,
                              None, tuple(detections or ()))
 
 
 def _check_misfit(eye, fit, floor_px, model_name, warnings):
-    if fit.rms_px > MISFIT_FACTOR * floor_px and fit.rms_px > floor_px + MISFIT_MARGIN_PX:
+    if _is_misfit(fit, floor_px):
         hint = {"plane": "the display is not a plane: try --optics distorted, eye-dependent or auto",
                 "distorted": "the image moves with the eye: try --optics eye-dependent or auto",
                 "eye-dependent": "the optics exceed the model's degree, or the poses or the camera model are off"}

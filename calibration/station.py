@@ -177,7 +177,7 @@ class DisplayResult:
         return display_record(self.measurement.as_dict(), inputs=inputs)
 
 
-def display_stage(cap, camera_model, *, progress=None, detections=None, path=None, optics: str = "plane") -> DisplayResult:
+def display_stage(cap, camera_model, *, progress=None, detections=None, path=None, optics: str = "auto") -> DisplayResult:
     """The display measured through the calibrated station camera with the display model ``optics``
     (:func:`calibration.display_models.measure_display_models`: ``plane`` on ChArUco photos is
     :func:`calibration.display.measure_display`). ``path``: where its display.json will be written

@@ -228,6 +228,65 @@ def summarise(rows: list[dict]) -> dict:
             "n_predictions": n_pred}
 
 
+def verdict_summary(rows: list[dict]) -> dict:
+    """Issue-24's targets over the sweep, per headset: the unit's tolerance flags per tolerance
+    scale (and whether the named parameters are the ones truly out), registration pass rates, and
+    the wearer's 0.5 m errors against the floor, their interval coverage and the 2-JND share."""
+    from arcal.report.verdicts import disparity_arcmin_for_jnd
+
+    two_jnd = disparity_arcmin_for_jnd(2.0)
+    out = {}
+    for hs in sorted({r["headset"] for r in rows if "verdicts" in r}):
+        R = [r for r in rows if r["headset"] == hs and "verdicts" in r]
+        h = {"n": len(R), "tolerance": {}, "registration": {}, "wearer": {}}
+        for sc in sorted({r["tolerance_scale"] for r in R}):
+            S = [r for r in R if r["tolerance_scale"] == sc]
+            flagged = [r for r in S if r["verdicts"]["tolerance"]["verdict"] == "fail"]
+            named = [n for r in flagged for n in r["verdicts"]["tolerance"]["out_of_tolerance"]]
+            named_out = [n for r in flagged for n in r["verdicts"]["tolerance"]["out_of_tolerance"]
+                         if abs(r["unit_true"].get(n, 0.0)) >= 2.0]
+            truly = [(r, n) for r in S for n in r["verdicts"]["tolerance"]["judged"] if abs(r["unit_true"].get(n, 0)) >= 3.0]
+            caught = [1 for r, n in truly if n in r["verdicts"]["tolerance"]["out_of_tolerance"]]
+            h["tolerance"][str(sc)] = {"n": len(S), "flagged_share": len(flagged) / len(S) if S else None,
+                                       "named_truly_beyond_2sd_share": len(named_out) / len(named) if named else None,
+                                       "beyond_3sd_named_share": len(caught) / len(truly) if truly else None,
+                                       "verdicts": {v: sum(r["verdicts"]["tolerance"]["verdict"] == v for r in S)
+                                                    for v in ("pass", "marginal", "fail", "not judged")}}
+        reg = [r["verdicts"]["registration"] for r in R]
+        m05 = [x["misalignment_arcmin"] for g in reg for x in g["records"] if x["depth_m"] == 0.5]
+        h["registration"] = {"pass_share": float(np.mean([g["verdict"] == "pass" for g in reg])),
+                             "verdicts": {v: sum(g["verdict"] == v for g in reg) for v in ("pass", "marginal", "fail",
+                                                                                             "not judged")},
+                             "median_0p5_arcmin": float(np.median(m05)) if m05 else None}
+        cover, cal05, floor05, mis05, within2 = [], [], [], [], []
+        for r in R:
+            s_ = {(x["mode"], x["depth_m"]): x for x in r["scores"]}
+            for w in r["verdicts"]["wearer"]["records"]:
+                c = s_.get(("calibrated", w["depth_m"]))
+                if c is None or c["disparity_error_arcmin"] is None:
+                    continue
+                lo, hi = w["disparity_error_ci95_arcmin"]
+                cover.append(lo <= c["disparity_error_arcmin"] <= hi)
+            c, f = s_.get(("calibrated", 0.5)), s_.get(("floor", 0.5))
+            if c and f and c["disparity_error_arcmin"] is not None:
+                cal05.append(c["disparity_error_arcmin"])
+                floor05.append(f["disparity_error_arcmin"])
+                within2.append(c["disparity_error_arcmin"] <= two_jnd)
+                mis05 += [c["misalignment_left_arcmin"], c["misalignment_right_arcmin"]]
+        h["wearer"] = {"disparity_interval_coverage": float(np.mean(cover)) if cover else None,
+                       "n_intervals": len(cover),
+                       "mean_0p5_arcmin": float(np.mean(cal05)) if cal05 else None,
+                       "floor_mean_0p5_arcmin": float(np.mean(floor05)) if floor05 else None,
+                       "ratio_to_floor": float(np.mean(cal05) / np.mean(floor05)) if floor05 else None,
+                       "within_2jnd_share": float(np.mean(within2)) if within2 else None,
+                       "two_jnd_arcmin": two_jnd,
+                       "median_misalignment_0p5_arcmin": float(np.median(mis05)) if mis05 else None,
+                       "verdicts": {v: sum(r["verdicts"]["wearer"]["verdict"] == v for r in R)
+                                    for v in ("pass", "marginal", "fail", "not judged")}}
+        out[hs] = h
+    return out
+
+
 def budget(rows: list[dict]) -> list[dict]:
     """The error budget per headset: each source's measured magnitude (median over the sweep's
     units and users) and its effect on disparity at 0.5, 1 and 2 m by the closed forms of
@@ -293,6 +352,19 @@ def _table(summary: dict) -> str:
     for k in ("calibrated_within_gc_plus_0p1_share", "prediction_interval_coverage", "misalignment_interval_coverage"):
         v = summary[k]
         lines.append(f"- {k}: {'-' if v is None else f'{100 * v:.1f} %'}")
+    for hs, h in (summary.get("verdicts") or {}).items():
+        w, g = h["wearer"], h["registration"]
+        lines += ["", f"**{hs}** ({h['n']} tasks): unit within tolerance, per scale: " + "; ".join(
+            f"x{sc}: flagged {100 * t['flagged_share']:.0f} % of {t['n']}"
+            + (f", named truly beyond 2 sd {100 * t['named_truly_beyond_2sd_share']:.0f} %"
+               if t["named_truly_beyond_2sd_share"] is not None else "") for sc, t in h["tolerance"].items()),
+                  f"registration pass {100 * g['pass_share']:.0f} % (median at 0.5 m "
+                  f"{g['median_0p5_arcmin'] if g['median_0p5_arcmin'] is None else round(g['median_0p5_arcmin'], 3)} arcmin); "
+                  f"wearer: 0.5 m mean {w['mean_0p5_arcmin']:.3f} arcmin against a floor of "
+                  f"{w['floor_mean_0p5_arcmin']:.3f} ({w['ratio_to_floor']:.2f}x), within 2 JND "
+                  f"({w['two_jnd_arcmin']:.3f} arcmin) {100 * w['within_2jnd_share']:.0f} %, median misalignment "
+                  f"{w['median_misalignment_0p5_arcmin']:.2f} arcmin, interval coverage "
+                  f"{100 * w['disparity_interval_coverage']:.1f} % of {w['n_intervals']}"]
     if summary.get("budget"):
         lines += ["", "| headset | source | on | magnitude | disparity at 0.5 / 1 / 2 m (arcmin) |", "|---|---|---|---|---|"]
         for b in summary["budget"]:
@@ -316,6 +388,7 @@ def main(argv=None) -> int:
         rows = [json.loads(x) for x in Path(args.summarise).read_text().splitlines() if x.strip()]
         s = summarise(rows)
         s["budget"] = budget(rows)
+        s["verdicts"] = verdict_summary(rows)
         print(json.dumps(s, indent=1) if args.json else _table(s))
         return 0
     out = Path(args.out)

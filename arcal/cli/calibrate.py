@@ -69,10 +69,10 @@ def register(sub):
     d.add_argument("captures", help="station capture folder (manifest.toml, or manifest.json of version 1)")
     d.add_argument("--camera", required=True, help="the station camera's .cameramodel")
     d.add_argument("--out", required=True, help="display.json to write")
-    d.add_argument("--optics", default="plane", choices=("plane", "distorted", "eye-dependent", "auto"),
-                   help="the display model: a plane (default); a distorted, curved image fixed in 3-D; one that also "
-                        "moves with the eye (pupil swim); or auto: chosen by held-out views (three or more eyebox "
-                        "positions) or a penalised criterion, with the reason (docs/calibration.md)")
+    d.add_argument("--optics", default="auto", choices=("plane", "distorted", "eye-dependent", "auto"),
+                   help="the display model: a plane; a distorted, curved image fixed in 3-D; one that also moves "
+                        "with the eye (pupil swim); or auto (default): chosen by held-out views (three or more "
+                        "eyebox positions) or a penalised criterion, with the reason (docs/calibration.md)")
     d.add_argument("--force", action="store_true", help="replace an existing output file")
     d.add_argument("--json", action="store_true", help="print the result as JSON")
     d.set_defaults(func=cmd_display)
@@ -439,7 +439,9 @@ def add_spaam_input_flags(p):
     p.add_argument("--screen-distance", default="2m",
                    help="with a reference session: the distance of its virtual screen along the optical axis, which "
                         "a DLT cannot tell (default 2m)")
-    p.add_argument("--nc", default="7.29mm", help="eye model nc for the gc models (default 7.29mm)")
+    p.add_argument("--nc", default="7.29mm",
+                   help="eye model nc for the gc models: a length (default 7.29mm), or this wearer's no-parallax "
+                        "experiment: the JSON of arcal noparallax fit --json")
     p.add_argument("--alpha", default="5deg,3deg", help="eye model alpha, nasal,inferior (default 5deg,3deg)")
 
 
@@ -565,6 +567,8 @@ def cmd_spaam(args) -> int:
         ins = {"alignments": names[0]} if len(names) == 1 else {f"alignments_{i + 1}": p for i, p in enumerate(names)}
         if near is not None:
             ins["near_field"] = cap.near_field
+        if str(args.nc).endswith(".json"):  # the wearer's no-parallax experiment set the eye model's nc
+            ins["noparallax"] = args.nc
         rec = calibration_record(cal, display=inp.display, eye_model=model, inputs=dict(**ins, display=args.display))
         write_calibration(args.out, rec, force=args.force)
     out = cal.as_dict()

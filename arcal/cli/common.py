@@ -66,7 +66,22 @@ def add_eye_flags(p, *, ipd=True):
 
 
 def nc_from_flag(text: str, flag: str = "--nc") -> float:
-    """An ``--nc`` value (a length with its unit) in metres, within :data:`arcal.limits.NC_M`."""
+    """An ``--nc`` value in metres, within :data:`arcal.limits.NC_M`: a length with its unit, or the
+    JSON that ``arcal noparallax fit --json`` printed for this wearer (its ``nc_mm``)."""
+    from pathlib import Path
+
+    if str(text).endswith(".json"):
+        from arcal.io import read_input_text, require_input_file
+
+        try:
+            d = json.loads(read_input_text(require_input_file(text, field=flag), field=flag))
+        except json.JSONDecodeError as exc:
+            raise InputError(f"not valid JSON ({exc})", source=str(Path(text))) from None
+        nc_mm = d.get("nc_mm") if isinstance(d, dict) else None
+        if isinstance(nc_mm, bool) or not isinstance(nc_mm, (int, float)) or "threshold_px" not in d:
+            raise InputError("is not the output of arcal noparallax fit --json (no nc_mm and threshold_px)",
+                             source=str(Path(text)), field="nc_mm")
+        return limits.NC_M.check(float(nc_mm) * 1e-3, field=f"{text}: nc_mm")
     return limits.NC_M.check(flag_length(flag)(text), field=flag)
 
 
