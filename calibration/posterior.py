@@ -23,9 +23,9 @@ left-right covariance is the display's, through the one station camera):
 Where the measurement is strong (lateral sd 0.4 mm against the prior's 2.2 mm) it wins; where it
 is weak (C's depth, sd 1.5-2.2 mm in docs/calibration.md's example, against the prior's 2.4 mm)
 the posterior leans on the prior. The measurement's covariance includes the mean eye's lateral
-error (:func:`_eye_model_cov`). The IPD follows from the posterior centres (``x_R - x_L``), its
-variance ``a^T S_post a`` of the posterior taken without that term (the no-parallax separation does
-not see it). With the device's IPD setting (1 mm sd on the shipped profiles) the IPD's posterior is
+error (:func:`_eye_model_cov`). The IPD follows from the posterior centres as the renderer
+uses them: the no-parallax separation ``|N_R - N_L|``, ``N = C + n0`` with the calibration's eye
+model, its variance ``g^T S_post g`` (``g`` the separation's gradient). With the device's IPD setting (1 mm sd on the shipped profiles) the IPD's posterior is
 tighter than either: on a 0.7 m display a 1 mm IPD error is 3 arcmin at 2 m, and SPAAM's IPD alone
 has sd 0.4-1.0 mm. A measurement more than 4 sd (combined) from the prior is kept but flagged: the
 user sits where the prior says nobody does, or the measurement failed.
@@ -108,7 +108,7 @@ def joint_prior(*, seating_sd_m=SEATING_SD_M, ipd_m: float | None = None, ipd_sd
 
 def eye_posterior(centers_m, covs_m2, *, cross_cov_m2=None, jacobians=None, noise_covs_m2=None,
                   ipd_mm: float | None = None, ipd_sd_mm: float | None = None, device: dict | None = None,
-                  seating_sd_m=SEATING_SD_M):
+                  seating_sd_m=SEATING_SD_M, eye_model=None):
     """The joint posterior of both eyes' centres of rotation (a
     :class:`calibration.station.EyePosterior`), or None where a centre or its covariance is missing
     or not finite. ``centers_m``/``covs_m2``: per eye (left, right) SPAAM's C and its total
@@ -116,7 +116,9 @@ def eye_posterior(centers_m, covs_m2, *, cross_cov_m2=None, jacobians=None, nois
     per eye C's response to its screen (3, 7) and its noise covariance, for predictions (None: left
     out); ``ipd_mm``/``ipd_sd_mm``: SPAAM's IPD and its sd (None: no IPD). ``device``: what the
     headset reported (:func:`calibration.capture.capture_device`: its IPD setting and stated
-    accuracy), the IPD prior where it has both."""
+    accuracy), the IPD prior where it has both. ``eye_model``: the eye model the renderer uses with
+    these centres; with it the IPD is the renderer's, the no-parallax separation of the posterior
+    centres at straight-ahead gaze, its sd through the posterior covariance (first order)."""
     from calibration.station import EyePosterior, EyePosteriorEye, frozen_map
 
     Cm, Sm = [], np.zeros((6, 6))
@@ -175,7 +177,17 @@ def eye_posterior(centers_m, covs_m2, *, cross_cov_m2=None, jacobians=None, nois
                                   eye_model_sd_m=np.sqrt(np.diag(_eye_model_cov()[sl, sl])), prior_m=C0[sl],
                                   prior_sd_m=np.sqrt(np.diag(S0[sl, sl])), prior_weight=I_K.diagonal()[sl])
     post_ipd = post_ipd_sd = None
-    if ipd_mm is not None:
+    if ipd_mm is not None and eye_model is not None:
+        # the renderer's IPD: |N_R - N_L| of the posterior centres, N = C + n0 (not a linear x
+        # correction of SPAAM's 3-D separation, which breaks where SPAAM is weak)
+        n0 = np.concatenate([eye_model.offset_straight_m(e) for e in EYES])
+        N = C_post + n0
+        dN = N[3:] - N[:3]
+        u = dN / np.linalg.norm(dN)
+        g = np.concatenate([-u, u])
+        post_ipd = float(np.linalg.norm(dN) * 1e3)
+        post_ipd_sd = float(np.sqrt(max(g @ S_post @ g, 0.0)) * 1e3)
+    elif ipd_mm is not None:
         a = np.zeros(6)
         a[0], a[3] = -1.0, 1.0
         Si_inv = np.linalg.inv(Sm_ipd)
@@ -195,7 +207,7 @@ def eye_posterior(centers_m, covs_m2, *, cross_cov_m2=None, jacobians=None, nois
                         ipd_mm, ipd_sd_mm if ipd_mm is not None else None, frozen_map(used), warning)
 
 
-def with_eye_prior(cal, *, device: dict | None = None, seating_sd_m=SEATING_SD_M):
+def with_eye_prior(cal, *, device: dict | None = None, seating_sd_m=SEATING_SD_M, eye_model=None):
     """A new :class:`calibration.station.EyeCalibration`: ``cal`` (with its total uncertainty:
     :func:`calibration.uncertainty.with_total_uncertainty`) with the eye prior's posterior
     (:func:`eye_posterior`); ``cal`` itself where it lacks an eye or the uncertainty. ``cal`` is
@@ -208,7 +220,7 @@ def with_eye_prior(cal, *, device: dict | None = None, seating_sd_m=SEATING_SD_M
     post = eye_posterior([cal.eyes[e].rotation_center_m for e in EYES], [unc.eyes[e].cov_m2 for e in EYES],
                          cross_cov_m2=unc.cross_cov_m2, jacobians=[unc.eyes[e].display_jacobian for e in EYES],
                          noise_covs_m2=[unc.eyes[e].noise_cov_m2 for e in EYES], ipd_mm=cal.ipd_mm,
-                         ipd_sd_mm=unc.ipd_sd_mm, device=device, seating_sd_m=seating_sd_m)
+                         ipd_sd_mm=unc.ipd_sd_mm, device=device, seating_sd_m=seating_sd_m, eye_model=eye_model)
     return cal if post is None else replace(cal, prior=post)
 
 

@@ -602,7 +602,7 @@ def eye_stage(sessions: dict, display: DisplayResult | None, *, eye_model, model
     if eye_prior:
         from calibration.posterior import with_eye_prior
 
-        cal = with_eye_prior(cal, device=device)
+        cal = with_eye_prior(cal, device=device, eye_model=eye_model)
     if near_field is not None:
         from calibration.near_field import with_near_field
 

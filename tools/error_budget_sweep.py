@@ -102,7 +102,7 @@ def _run_task(k: int) -> dict:
             d_true = truth["display"][e]["distance_m"]
             row[f"d_{e}_error_mm"] = (f.distance_m - d_true) * 1e3
             row[f"d_{e}_sd_mm"] = f.distance_sd_m * 1e3
-            row[f"d_{e}_intrinsics_sd_mm"] = (f.intrinsics_distance_sd_m or 0.0) * 1e3
+            row[f"d_{e}_intrinsics_sd_mm"] = (getattr(f, "intrinsics_distance_sd_m", None) or 0.0) * 1e3
             cen_err = (f.screen.center_m - np.asarray(truth["display"][e]["center_m"])) * 1e3
             row[f"screen_{e}_center_error_mm"] = cen_err.tolist()
             row[f"screen_{e}_center_sd_mm"] = (f.center_sd_m * 1e3).tolist()

@@ -20,7 +20,7 @@ import numpy as np
 from arcal.conventions import EYES, RAD_TO_ARCMIN
 from arcal.errors import InputError
 
-__all__ = ["score_verdicts", "capture_seed", "datasheet_profile"]
+__all__ = ["score_verdicts", "capture_seed", "datasheet_profile", "dominant_terms"]
 
 
 def capture_seed(capture, calibration_path) -> int:
@@ -118,6 +118,31 @@ def _registration(cap, disp_raw, disp_src: str, tolerance_arcmin: float, seed: i
     return res
 
 
+def dominant_terms(raw: dict, display, depths_m) -> dict:
+    """Per depth, the largest of the wearer's error terms as a sentence (the closed forms of
+    docs/conventions.md at the calibration's own numbers): the IPD's sd e gives e |1/z - 1/d| of
+    disparity; a common depth error dz of both centres gives IPD dz |1/z^2 - 1/(z d)|; d the
+    display's distance. The wearer's verdict says what to redo from it."""
+    ipd_sd = raw.get("ipd_sd_mm")
+    ipd = raw.get("ipd_mm")
+    eyes = raw.get("eyes") or {}
+    try:
+        dz = float(np.mean([eyes[e]["rotation_center_sd_m"][2] for e in EYES])) * 1e3
+        d = float(np.mean([s.distance_from(np.zeros(3)) for s in display.screens]))
+    except (KeyError, TypeError, IndexError, AttributeError):
+        return {}
+    if ipd_sd is None or ipd is None:
+        return {}
+    out = {}
+    for z in depths_m:
+        z = float(z)
+        terms = {f"the IPD's sd {ipd_sd:.2f} mm": ipd_sd * 1e-3 * abs(1 / z - 1 / d) * RAD_TO_ARCMIN,
+                 f"C's depth sd {dz:.2f} mm": ipd * 1e-3 * dz * 1e-3 * abs(1 / z ** 2 - 1 / (z * d)) * RAD_TO_ARCMIN}
+        name = max(terms, key=terms.get)
+        out[z] = f"{name} ({terms[name]:.2f} arcmin of disparity at {z:g} m)"
+    return out
+
+
 def score_verdicts(calibration: dict, calibration_path, *, capture=None, display_path=None, tolerance_arcmin=2.0,
                    tolerance_jnd=1.0, depths_m=(0.5, 1.0, 1.5, 2.0), tracker=None, seed: int = 0,
                    truth_draws: int | None = None) -> dict:
@@ -156,5 +181,6 @@ def score_verdicts(calibration: dict, calibration_path, *, capture=None, display
         kw = {} if truth_draws is None else {"truth_draws": truth_draws}
         pred = predict_alignment(calibration, depths_m, tracker=tracker, seed=seed, source=str(calibration_path),
                                  slip_sd_m=0.0 if near else 0.5e-3, **kw)
-        wearer = wearer_verdict(pred, tolerance_arcmin=tolerance_arcmin, tolerance_jnd=tolerance_jnd, near_field=near)
+        wearer = wearer_verdict(pred, tolerance_arcmin=tolerance_arcmin, tolerance_jnd=tolerance_jnd, near_field=near,
+                                budget=dominant_terms(raw, calibration["display"], depths_m))
     return {"unit": unit, "wearer": wearer}
