@@ -224,7 +224,7 @@ def with_eye_prior(cal, *, device: dict | None = None, seating_sd_m=SEATING_SD_M
     return cal if post is None else replace(cal, prior=post)
 
 
-def apply_eye_prior(result: dict, *, device: dict | None = None, seating_sd_m=SEATING_SD_M) -> dict:
+def apply_eye_prior(result: dict, *, device: dict | None = None, seating_sd_m=SEATING_SD_M, eye_model=None) -> dict:
     """The same posterior as :func:`with_eye_prior` on a SPAAM result in its JSON shape (the dict
     :func:`arcal.calfile.calibration_record` takes, with the total uncertainty): a new dict whose
     ``rotation_center_m``/``_sd_m``/``_cov_m2`` of both eyes are the joint posterior, keeping the
@@ -245,7 +245,7 @@ def apply_eye_prior(result: dict, *, device: dict | None = None, seating_sd_m=SE
                          jacobians=[r.get("rotation_center_display_jacobian") for r in recs],
                          noise_covs_m2=[r.get("rotation_center_noise_cov_m2") for r in recs],
                          ipd_mm=result.get("ipd_mm"), ipd_sd_mm=result.get("ipd_sd_mm"), device=device,
-                         seating_sd_m=seating_sd_m)
+                         seating_sd_m=seating_sd_m, eye_model=eye_model)
     if post is None:
         return result
     out = copy.deepcopy(result)

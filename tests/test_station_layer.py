@@ -101,12 +101,14 @@ def test_uncertainty_and_prior_are_pure(stage_result):
     unc = with_total_uncertainty(bare, sets, disp.screen_fits, cal.fits["left"].eye_model,
                                  cross_covariance=disp.cross_covariance)
     assert bare.uncertainty is None and _plain(bare.as_dict()) == before
-    post = with_eye_prior(unc, device=device)
+    from arcal.eye import EyeModel
+
+    post = with_eye_prior(unc, device=device, eye_model=EyeModel())  # the eye model the stage was given
     assert unc.prior is None and post.prior is not None
     assert post == cal  # the stage is these two steps
     d = unc.as_dict()
     snapshot = copy.deepcopy(_plain(d))
-    out = apply_eye_prior(d, device=device)
+    out = apply_eye_prior(d, device=device, eye_model=EyeModel())
     assert _plain(d) == snapshot  # the dict form leaves its input alone too
     assert _plain(out) == _plain(post.as_dict())
 
