@@ -64,6 +64,9 @@ class OpticsMeasurement:
     intrinsics_cov: np.ndarray | None = None
     detections: tuple = ()
     plane_measurement: object = None  # the ChArUco plane path's DisplayMeasurement, where it ran
+    #: the left-right covariance of the screens through the camera's intrinsics (7, 7), where an
+    #: optics model took the intrinsics term from the plane measurement of the same photos
+    intrinsics_cross_cov: np.ndarray | None = None
 
     @property
     def left(self):
@@ -81,6 +84,8 @@ class OpticsMeasurement:
     def cross_covariance(self) -> np.ndarray:
         if self.plane_measurement is not None:
             return self.plane_measurement.cross_covariance
+        if self.intrinsics_cross_cov is not None:
+            return self.intrinsics_cross_cov
         return np.zeros((7, 7))
 
     @property
@@ -112,6 +117,8 @@ class OpticsMeasurement:
             out["center_separation_mm"] = float(np.linalg.norm(self.right.screen.center_m - self.left.screen.center_m)) * 1e3
         if self.plane_measurement is not None and self.plane_measurement.intrinsics_cov is not None:
             out["screen_cross_covariance"] = self.plane_measurement.cross_covariance
+        elif self.intrinsics_cross_cov is not None:
+            out["screen_cross_covariance"] = self.intrinsics_cross_cov
         return out
 
 
@@ -328,8 +335,40 @@ def measure_display_models(capture, model, *, optics: str = "plane", progress=No
             _check_misfit(e, getattr(meas, e), CHARUCO_NOISE_PX * math.sqrt(2.0), "plane", plane_warnings)
         return OpticsMeasurement({"left": meas.left, "right": meas.right}, "plane", choice, plane_warnings,
                                  meas.intrinsics_cov, meas.detections, meas)
+    cross = None
+    if classic and propagate_intrinsics:
+        cross = _with_intrinsics_term(capture, model, fits, detections, progress)
     return OpticsMeasurement(fits, chosen_all[0] if len(chosen_all) == 1 else "per-eye", choice, warnings,
-                             None, tuple(detections or ()))
+                             None, tuple(detections or ()), intrinsics_cross_cov=cross)
+
+
+def _with_intrinsics_term(capture, model, fits, detections, progress):
+    """Give optics fits of ChArUco photos (in place) the station camera's intrinsics term and the
+    plane's covariance given the field. The plane measurement of the same photos gives both: its
+    screen's response to the intrinsics (mrcal's covariance, :func:`calibration.display.fit_screen`
+    step 6; a camera that is off moves the seen directions whatever the display model) and its
+    parameters' covariance with the field held (noise, rig poses, intrinsics), which becomes the
+    fit's ``covariance`` (display.json's ``screen_covariance``, what predictions and the near-field
+    step draw the seen directions from). The marginal sds (``center_sd_m``, ``distance_sd_m``: the
+    plane's position with the field free, which the field can trade against) gain the intrinsics
+    term. Returns the screens' left-right covariance (None without both eyes)."""
+    from calibration.display import measure_display
+
+    meas = measure_display(capture, model, progress=progress, detections=detections, propagate_intrinsics=True)
+    S = {}
+    for e, f in fits.items():
+        pf = getattr(meas, e)
+        if pf.intrinsics_sensitivity is None:
+            continue
+        S[e] = pf.intrinsics_sensitivity
+        term = S[e] @ S[e].T
+        f.covariance = np.asarray(pf.covariance, float)
+        f.center_sd_m = np.sqrt(np.square(np.asarray(f.center_sd_m, float)) + np.clip(np.diag(term)[:3], 0.0, None))
+        f.pitch_sd_m = math.sqrt(f.pitch_sd_m ** 2 + f.screen.pitch_m ** 2 * max(term[6, 6], 0.0))
+        f.distance_sd_m = math.sqrt(f.distance_sd_m ** 2 + (pf.intrinsics_distance_sd_m or 0.0) ** 2)
+    if "left" in S and "right" in S and S["left"].shape == S["right"].shape:
+        return S["left"] @ S["right"].T
+    return None
 
 
 def _check_misfit(eye, fit, floor_px, model_name, warnings):

@@ -188,7 +188,8 @@ def display_stage(cap, camera_model, *, progress=None, detections=None, path=Non
     meas = measure_display_models(cap, camera_model, optics=optics, progress=progress, detections=detections)
     fits = {e: meas.fits[e] for e in meas.eyes}
     display = meas.display if len(fits) == 2 else None
-    cross = meas.cross_covariance if meas.plane_measurement is not None and meas.intrinsics_cov is not None else None
+    cross = (meas.cross_covariance if (meas.plane_measurement is not None and meas.intrinsics_cov is not None)
+             or getattr(meas, "intrinsics_cross_cov", None) is not None else None)
     return DisplayResult(display, frozen_map({e: f.screen for e, f in fits.items()}), frozen_map(fits), cross,
                          frozen_map({"kind": "display.json", "path": str(path)}) if path is not None else None, meas)
 

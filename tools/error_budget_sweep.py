@@ -107,7 +107,9 @@ def _run_task(k: int) -> dict:
             row[f"screen_{e}_center_error_mm"] = cen_err.tolist()
             row[f"screen_{e}_center_sd_mm"] = (f.center_sd_m * 1e3).tolist()
             C = np.asarray(eyes.rotation_centers_m[e])
-            Ct = np.asarray(truth["user"]["rotation_centers_m"][i])
+            # at use (after the re-wear slip) where the near-field step, made at use, moved the centres there
+            Ct = np.asarray(truth["user"]["rotation_centers_use_m" if cal["raw"].get("near_field") else
+                                          "rotation_centers_m"][i])
             row[f"C_{e}_error_mm"] = ((C - Ct) * 1e3).tolist()
             sd = post.eyes[e].sd_m if post is not None else unc.eyes[e].sd_m
             row[f"C_{e}_sd_mm"] = (np.asarray(sd) * 1e3).tolist()

@@ -152,6 +152,12 @@ def unit_tolerance_verdict(display_raw: dict, headset) -> dict:
     if any(e not in eyes or "screen_covariance" not in eyes[e] for e in EYES):
         return {"verdict": NOT_JUDGED, "out_of_tolerance": [],
                 "reason": "the display file lacks an eye or its screen covariance (remeasure with this arcal)"}
+    models = {e: str(eyes[e].get("optics") or "plane") for e in EYES}  # display.json: the model's name
+    if any(m != "plane" for m in models.values()):
+        return {"verdict": NOT_JUDGED, "out_of_tolerance": [],
+                "reason": (f"the display file's optics model ({', '.join(sorted(set(models.values())))}) shares the "
+                           "plane's distance, pose and pitch with its field, so they are not the datasheet's "
+                           "parameters; the within-tolerance verdict judges plane fits")}
     nominal = headset.nominal_display()
     x, D, d_nom = _departure_map(nominal, eyes)
     S14 = np.zeros((14, 14))
