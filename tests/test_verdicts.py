@@ -249,3 +249,56 @@ def test_score_capture_writes_both_verdicts_and_another_display_fails(station_ca
                  "--modes", "calibrated", "--out", str(tmp_path / "r2"), "--display", str(tmp_path / "other.json")]) == 0
     v2 = json.loads((tmp_path / "r2" / "report.json").read_text())["verdicts"]
     assert v2["unit"]["registration"]["verdict"] == "fail"
+
+
+@pytest.mark.parametrize("edit, field", [
+    (lambda rows: rows[1].__setitem__(6, "0.7"), "depth_m"),               # depth contradicts the target's z
+    (lambda rows: rows[1].__setitem__(9, "0.5"), "target_z_m"),            # a target behind the camera
+    (lambda rows: rows[1].__setitem__(5, "0.5"), "camera_position_sd_m"),  # a 0.5 m pose sd
+    (lambda rows: rows[2].__setitem__(2, "0.9"), "camera_x_m"),            # one position, two camera positions
+])
+def test_registration_csv_refusals_name_the_file_and_field(tmp_path, edit, field):
+    import csv
+
+    from calibration.registration import read_registration, write_registration
+
+    h, _ = _world()
+    rows_t = [{"eye": "left", "position": 0, "camera_x_m": -0.03, "camera_y_m": 0.0, "camera_z_m": 0.0,
+               "camera_position_sd_m": 5e-6, "depth_m": 0.5, "target_x_m": 0.01 * i, "target_y_m": 0.0,
+               "target_z_m": -0.5, "camera_u_px": 600.0 + i, "camera_v_px": 480.0} for i in range(3)]
+    rows_d = [{"eye": "left", "position": 0, "display_u_px": float(u), "display_v_px": float(v),
+               "camera_u_px": 500.0 + u / 10, "camera_v_px": 400.0 + v / 10} for u in range(0, 400, 100)
+              for v in range(0, 400, 100)]
+    paths = write_registration(tmp_path, rows_t, rows_d)
+    t = tmp_path / paths["targets"]
+    lines = list(csv.reader(t.read_text().splitlines()))
+    edit(lines)
+    t.write_text("\n".join(",".join(r) for r in lines) + "\n")
+    with pytest.raises(InputError) as exc:
+        read_registration(t, tmp_path / paths["dots"], detector_sd_px=0.1)
+    assert exc.value.field == field and "targets.csv" in str(exc.value)
+
+
+def test_calibrate_spaam_takes_the_wearers_noparallax_nc(station_capture, station_calibrated, tmp_path):
+    """``--nc`` given the JSON of ``arcal noparallax fit --json``: its nc is the eye model's, recorded;
+    a JSON that is not such a fit is refused naming the file."""
+    from arcal.cli.main import main
+
+    (tmp_path / "np.json").write_text(json.dumps({"nc_mm": 6.1, "threshold_px": 12.0, "nc_ci_mm": [5.0, 7.2]}))
+    out = tmp_path / "cal.json"
+    assert main(["calibrate", "spaam", str(station_capture), "--display", str(station_calibrated / "display.json"),
+                 "--nc", str(tmp_path / "np.json"), "--out", str(out)]) == 0
+    raw = json.loads(out.read_text())
+    assert raw["eye_model"]["nc_mm"] == pytest.approx(6.1) and raw["inputs"]["noparallax"]["sha256"]
+    # the IPD reported is the one the renderer uses: the calibration's centres through its eye model
+    from arcal.calfile import load_calibration
+    from arcal.modes import calibrated_viewer
+
+    N = calibrated_viewer(load_calibration(out)).static_points_m()
+    assert raw["ipd_mm"] == pytest.approx(float(np.linalg.norm(N[1] - N[0])) * 1e3, abs=1e-9)
+    (tmp_path / "bad.json").write_text(json.dumps({"nc": 6.1}))
+    with pytest.raises(InputError) as exc:
+        from arcal.cli.common import nc_from_flag
+
+        nc_from_flag(str(tmp_path / "bad.json"))
+    assert "bad.json" in str(exc.value) and "noparallax fit" in str(exc.value)
