@@ -65,6 +65,36 @@ def provenance(**inputs) -> dict:
     return {"arcal_version": tool_version(), "inputs": out}
 
 
+def _inputs_relative_to(record: dict, out_path) -> dict:
+    """``record`` with its relative input paths made relative to the folder of the file being
+    written (``out_path``): a recorded path names the input from beside the file, wherever the
+    command was run (:func:`recorded_path` reads them so). Absolute paths stay as given."""
+    import os
+
+    inputs = record.get("inputs")
+    if not isinstance(inputs, dict):
+        return record
+    base = Path(os.path.abspath(final_path(Path(out_path)))).parent
+    out = {}
+    for name, rec in inputs.items():
+        if isinstance(rec, dict) and isinstance(rec.get("path"), str) and not Path(rec["path"]).is_absolute():
+            rec = {**rec, "path": os.path.relpath(os.path.abspath(rec["path"]), base)}
+        out[name] = rec
+    return {**record, "inputs": out}
+
+
+def recorded_path(path: str, file_path) -> Path:
+    """The input a display or calibration file records at ``path``, as found now: a relative path
+    from the file's own folder (as arcal writes them), else from the working folder (files of
+    arcal before that); inside a folder still being written, where it lies now."""
+    p = Path(path)
+    if not p.is_absolute() and file_path is not None:
+        beside = Path(file_path).parent / p
+        if current_path(beside).exists() or not current_path(p).exists():
+            return current_path(beside)
+    return current_path(p)
+
+
 def sha256_file(path) -> str:
     """The SHA-256 that :func:`provenance` records for an input file."""
     return _sha256(Path(path))
@@ -80,16 +110,32 @@ def _sha256(p: Path) -> str:
     return h.hexdigest()
 
 
+def _is_calibration_output(f: Path) -> bool:
+    """Whether ``f`` is a calibration output arcal writes beside a capture's files (a camera model,
+    a display or calibration file): a station engineer's rig folder holds them after the first step."""
+    if f.suffix == ".cameramodel":
+        return True
+    if f.suffix != ".json" or f.stat().st_size > (64 << 20):
+        return False
+    try:
+        with open(f, "rb") as fh:
+            head = fh.read(200).decode("utf-8", "replace")
+    except OSError:
+        return False
+    return re.match(r'\s*\{\s*"arcal"\s*:\s*"(display|calibration)"', head) is not None
+
+
 def _dir_sha256(p: Path) -> str:
-    """Hash of a folder's regular files (names and contents), skipping simulation truth and arcal's
-    output marker."""
+    """Hash of a folder's regular files (names and contents), skipping simulation truth, arcal's
+    output marker and the calibration outputs written beside a capture (:func:`_is_calibration_output`:
+    ``calibrate display --out RIG/display.json`` does not change the capture it was made from)."""
     import hashlib
 
     from arcal.io import OUTPUT_MARKER
 
     h = hashlib.sha256()
     for f in sorted(x for x in p.rglob("*") if x.is_file() and not x.is_symlink()
-                    and x.name not in ("truth.json", OUTPUT_MARKER)):
+                    and x.name not in ("truth.json", OUTPUT_MARKER) and not _is_calibration_output(x)):
         h.update(str(f.relative_to(p)).encode())
         h.update(_sha256(f).encode())
     return h.hexdigest()
@@ -135,7 +181,7 @@ def check_provenance(d: dict, *, source: str, given: dict | None = None) -> list
     for name, rec in inputs.items():
         if given and given.get(name) is not None:
             continue
-        p = current_path(rec["path"])  # an input inside a folder still being written lies there now
+        p = recorded_path(rec["path"], source)  # beside the file (inside a folder being written: there now)
         if not p.exists():
             notes.append(f"{source}: inputs.{name}: {rec['path']} no longer exists; its hash cannot be checked")
             continue
@@ -375,7 +421,7 @@ def load_calibration(path, *, given: dict | None = None) -> dict:
         raise InputError(f"{d.get('model')!r} is not a list of SPAAM model names", source=src, field="model")
     notes = check_provenance(d, source=src, given=given)
     return {"display": display, "centers_m": centers, "nc_m": nc, "alpha_rad": (a_rad[0], a_rad[1]),
-            "models": models, "warnings": notes, "raw": d}
+            "models": models, "warnings": notes, "raw": d, "path": src}
 
 
 def read_calibration_result(path, result_type, *, given: dict | None = None):
@@ -398,7 +444,7 @@ def display_record(measurement: dict, *, inputs: dict) -> dict:
 def write_display(path, record: dict, *, force: bool = False, flag: str = "--out") -> Path:
     """Write ``display.json`` atomically; the record is checked by the reader's rules first."""
     display_from_dict(json.loads(json.dumps(_plain(record))).get("eyes"), source=str(path), one_eye=True)
-    return atomic_write_json(path, record, force=force, flag=flag)
+    return atomic_write_json(path, _inputs_relative_to(record, path), force=force, flag=flag)
 
 
 def calibration_record(result, *, display: Display | None, eye_model, inputs: dict) -> dict:
@@ -426,7 +472,7 @@ def write_calibration(path, record: dict, *, force: bool = False, flag: str = "-
     """Write a calibration file atomically (the one writer of ``calibration.json``)."""
     if record.get("arcal") != "calibration" or record.get("version") != CALIBRATION_VERSION:
         raise ArcalValueError("write_calibration takes a calibration_record()")
-    return atomic_write_json(path, record, force=force, flag=flag)
+    return atomic_write_json(path, _inputs_relative_to(record, path), force=force, flag=flag)
 
 
 def _plain(obj):

@@ -155,11 +155,14 @@ def read_session(path, *, fmt: str = "csv", rows_up: bool = False, height_px: in
     if fmt != "csv":
         raise InputError(f"unknown format {fmt!r} (csv or itoh)", field="--format")
     if src.is_dir():
-        if not (src / "manifest.json").exists():
+        from calibration.capture import capture_alignments_path
+
+        if not ((src / "manifest.json").exists() or (src / "manifest.toml").exists()):
             if (src / ITOH_2D).exists() or _session_names(src):
                 raise InputError("an Itoh dataset folder: add --format itoh", source=str(src))
-            raise InputError("a folder without manifest.json (for the Itoh dataset add --format itoh)", source=str(src))
-        src = src / "alignments.csv"
+            raise InputError("a folder without manifest.toml or manifest.json (a station capture: arcal station "
+                             "init; for the Itoh dataset add --format itoh)", source=str(src))
+        src = capture_alignments_path(src)
     sets = read_alignments_csv(src)
     if rows_up:
         if height_px is None:

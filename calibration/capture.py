@@ -49,7 +49,7 @@ from targets.charuco import CharucoBoard, DisplayPattern
 
 __all__ = ["DisplayView", "Capture", "load_capture", "capture_profiles", "capture_device", "read_image",
            "image_size_px", "MAX_IMAGE_PIXELS",
-           "safe_relpath", "manifest_template", "write_manifest_json", "MANIFEST_VERSIONS", "TYPE_TAG"]
+           "safe_relpath", "capture_alignments_path", "manifest_template", "write_manifest_json", "MANIFEST_VERSIONS", "TYPE_TAG"]
 
 MAX_IMAGE_PIXELS = 64 * 1024 * 1024
 MANIFEST = "manifest.json"
@@ -223,6 +223,18 @@ def _read_manifest(folder: Path) -> tuple[dict, Path]:
     except json.JSONDecodeError as exc:
         raise InputError(f"not valid JSON ({exc})", source=str(mj)) from None
     return m, mj
+
+
+def capture_alignments_path(folder) -> Path:
+    """The SPAAM alignments file a capture folder's manifest names (``alignments``, relative to the
+    folder), read from the manifest alone (no image checked): an :class:`InputError` naming the
+    manifest where it names none."""
+    folder = Path(folder)
+    m, mpath = _read_manifest(folder)
+    if not isinstance(m, dict) or "alignments" not in m:
+        raise InputError("names no alignments (add alignments = \"alignments.csv\": the SPAAM alignments, "
+                         "eye,u_px,v_px,x_m,y_m,z_m)", source=str(mpath), field="alignments")
+    return safe_relpath(folder, m["alignments"], source=str(mpath), field="alignments")
 
 
 def _intrinsics_board(t, folder, src, version):

@@ -89,11 +89,14 @@ def _first(*cands) -> Path | None:
     return None
 
 
-def _input_path(rec: dict | None, name: str, notes: list | None = None) -> Path | None:
-    """A recorded input's path, if it still holds what was recorded (a file whose sha256 differs
-    now is not the input: it is left out, with a note)."""
+def _input_path(rec: dict | None, name: str, notes: list | None = None, file_path=None) -> Path | None:
+    """A recorded input's path (from beside ``file_path``, the file that records it:
+    :func:`arcal.calfile.recorded_path`), if it still holds what was recorded (a file whose sha256
+    differs now is not the input: it is left out, with a note)."""
+    from arcal.calfile import recorded_path
+
     try:
-        p, sha = Path(rec["inputs"][name]["path"]), rec["inputs"][name].get("sha256")
+        p, sha = recorded_path(rec["inputs"][name]["path"], file_path), rec["inputs"][name].get("sha256")
     except (KeyError, TypeError, AttributeError):
         return None
     if p.is_file() and sha and _sha256(p) != sha:
@@ -108,11 +111,11 @@ def _locate(folder: Path, extra: dict, notes: list) -> dict:
     calibration file's recorded inputs point (``arcal score``), when they still hash as recorded."""
     cal_p = _first(folder / "calibration.json", _input_path(extra.get("calibration"), "calibration", notes))
     cal = _read_json(cal_p)
-    disp_p = _first(folder / "display.json", _input_path(cal, "display", notes))
+    disp_p = _first(folder / "display.json", _input_path(cal, "display", notes, cal_p))
     disp = _read_json(disp_p)
-    cam_p = _first(folder / "station.cameramodel", _input_path(disp, "camera", notes))
-    cap_p = _first(folder / "capture", _input_path(disp, "captures", notes))
-    al_p = _first(folder / "capture" / "alignments.csv", _input_path(cal, "alignments", notes))
+    cam_p = _first(folder / "station.cameramodel", _input_path(disp, "camera", notes, disp_p))
+    cap_p = _first(folder / "capture", _input_path(disp, "captures", notes, disp_p))
+    al_p = _first(folder / "capture" / "alignments.csv", _input_path(cal, "alignments", notes, cal_p))
     return {"calibration": (cal_p, cal), "display": (disp_p, disp), "camera": cam_p, "capture": cap_p,
             "alignments": al_p}
 

@@ -62,7 +62,10 @@ def _display_raw(calibration: dict, display_path) -> tuple[dict | None, str]:
     if display_path is not None:
         return read_json(display_path, kind="display", field="--display"), str(display_path)
     raw = calibration["raw"]
+    from arcal.calfile import recorded_path
+
     rec = ((raw.get("inputs") or {}).get("display") or {}).get("path")
+    rec = recorded_path(rec, calibration.get("path")) if rec else None
     if rec and Path(rec).is_file():
         try:
             return read_json(rec, kind="display", field="inputs.display"), str(rec)
@@ -78,16 +81,14 @@ def _display_raw(calibration: dict, display_path) -> tuple[dict | None, str]:
 def _station_camera(disp_raw: dict, disp_src: str):
     """The station camera's model that the display file records (``inputs.camera``; a relative path
     from the file's folder, then from the working folder), or None."""
+    from arcal.calfile import recorded_path
     from calibration.camera import load_cameramodel
 
     rec = ((disp_raw.get("inputs") or {}).get("camera") or {}).get("path")
     if not rec:
         return None
-    for p in ([Path(disp_src).parent / rec] if not Path(rec).is_absolute() and Path(disp_src).is_file() else []) + \
-            [Path(rec)]:
-        if p.is_file():
-            return load_cameramodel(p, field="inputs.camera")
-    return None
+    p = recorded_path(rec, disp_src if Path(disp_src).is_file() else None)
+    return load_cameramodel(p, field="inputs.camera") if p.is_file() else None
 
 
 def _registration(cap, disp_raw, disp_src: str, tolerance_arcmin: float, seed: int) -> dict:
