@@ -6,6 +6,9 @@ from pathlib import Path
 
 os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
 os.environ.setdefault("MPLBACKEND", "Agg")
+# Plain progress lines off a terminal (arcal.progress) are silenced here: tests read stderr as the
+# error channel; tests/test_progress.py checks the lines themselves.
+os.environ.setdefault("ARCAL_PROGRESS", "off")
 
 REPO = Path(__file__).resolve().parents[1]
 SHARED = REPO.parent / "shared"
