@@ -493,7 +493,7 @@ def load_headset(name_or_path: str) -> HeadsetProfile:
     if not limits.SCREEN_SEPARATION_M.contains(sep + sep_off):
         raise InputError(f"the screens would be {(sep + sep_off) * 1e3:g} mm apart (expected "
                          f"{limits.SCREEN_SEPARATION_M.describe()})", source=src, field="display.actual.separation_offset")
-    return HeadsetProfile(
+    h = HeadsetProfile(
         name=str(r.t.get("name", p.stem)),
         width_px=int(limits.SCREEN_SIZE_PX.check(d.get("width_px", _positive_int), source=src, field="display.width_px")),
         height_px=int(limits.SCREEN_SIZE_PX.check(d.get("height_px", _positive_int), source=src,
@@ -512,6 +512,17 @@ def load_headset(name_or_path: str) -> HeadsetProfile:
         tolerance=_tolerance(r.t, src),
         optics_spec=_optics(r, src, fov, d),
     )
+    # the unit as it is: each true screen in front of its design eye point, at a virtual image
+    # distance (a screen offset behind the eye would simulate a world with no meaning)
+    design = h.design_eye_points_m()
+    for i, (side, scr) in enumerate(zip(("left", "right"), h.true_display().screens)):
+        d_true = float(scr.distance_from(design[i]))
+        if not limits.DISPLAY_DISTANCE_M.contains(d_true):
+            where = f"{-d_true:.3g} m behind" if d_true <= 0 else f"{d_true:.3g} m in front of"
+            raise InputError(f"puts the true {side} screen {where} its design eye point (expected "
+                             f"{limits.DISPLAY_DISTANCE_M.describe()} in front)", source=src,
+                             field=f"display.actual.{side}_offset")
+    return h
 
 
 def _optics(r: _Reader, src: str, fov: float, d: _Reader):

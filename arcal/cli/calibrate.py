@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from arcal.cli.common import emit, flag_length, format_table
+from arcal.cli.common import emit, flag_length, format_table, seed_type
 from arcal.conventions import EYES
 from arcal.errors import ArcalError, DegenerateError, InputError, reason_of
 from arcal.io import atomic_write_bytes, atomic_write_text, check_can_write
@@ -111,8 +111,8 @@ def register(sub):
     sim.add_argument("--user", default="atypical", help="profile name (data/users) or TOML path")
     sim.add_argument("--station", default="default", help="profile name (data/stations) or TOML path")
     sim.add_argument("--out", required=True, help="capture folder to write")
-    sim.add_argument("--seed", type=int, default=0, help="seed of the simulation's random draws (default 0)")
-    sim.add_argument("--unit-seed", type=int, default=None, metavar="K",
+    sim.add_argument("--seed", type=seed_type, default=0, help="seed of the simulation's random draws (default 0)")
+    sim.add_argument("--unit-seed", type=seed_type, default=None, metavar="K",
                      help="draw headset unit K from the profile's [tolerance] section instead of the shipped unit "
                           "([display.actual]); truth.json records what was drawn")
     sim.add_argument("--tolerance-scale", type=float, default=1.0, metavar="S",

@@ -55,6 +55,20 @@ def flag_angles(flag):
     return _wrap(parse_angles_rad, flag)
 
 
+def seed_type(text: str) -> int:
+    """argparse type of a ``--seed``: a whole number from 0 to 2**63 - 1 (numpy's seeds are
+    non-negative)."""
+    import argparse
+
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number (a seed is 0 or more)") from None
+    if not (0 <= v < 2 ** 63):
+        raise argparse.ArgumentTypeError(f"{v} is out of range (a seed is a whole number from 0 to 2**63 - 1)")
+    return v
+
+
 def add_eye_flags(p, *, ipd=True):
     if ipd:
         p.add_argument("--ipd", default="64mm", help="no-parallax separation at straight-ahead gaze (default 64mm)")

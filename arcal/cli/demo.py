@@ -6,7 +6,7 @@ import argparse
 import math
 import time
 
-from arcal.cli.common import emit, flag_length, flag_lengths, format_table
+from arcal.cli.common import emit, flag_length, flag_lengths, format_table, seed_type
 from arcal.errors import InputError, reason_of
 from arcal.modes import MODE_NAMES, SCORE_MODES
 from arcal.units import parse_angle_rad, parse_time_s
@@ -18,7 +18,7 @@ def _tracker_flags(p):
     p.add_argument("--tracker-noise", default="0.3deg", help="eye-tracker gaze noise, 1 sd per axis (default 0.3deg)")
     p.add_argument("--tracker-latency", default="0ms", help="eye-tracker latency, e.g. 20ms (default 0ms)")
     p.add_argument("--gaze-speed", default="0deg", help="gaze speed per second while the latency bites (default 0deg)")
-    p.add_argument("--seed", type=int, default=None,
+    p.add_argument("--seed", type=seed_type, default=None,
                    help="seed of the simulation's random draws (default: demo 0; score: drawn from the capture, so "
                         "that scores of different captures do not share their noise)")
     p.add_argument("--tuning-noise", default=None,

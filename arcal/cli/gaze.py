@@ -10,7 +10,7 @@ import time
 
 import numpy as np
 
-from arcal.cli.common import emit, format_table
+from arcal.cli.common import emit, format_table, seed_type
 from arcal.errors import ArcalValueError, InputError, UnitError
 from arcal.units import parse_angle_rad, parse_frequency_hz, parse_time_s, split_quantities
 
@@ -25,7 +25,7 @@ def register(sub):
     s = gsub.add_parser("simulate", help="a synthetic gaze trace (fixations, saccades, pursuit, vergence, blinks)")
     s.add_argument("--duration", default="10s", help="trace length with a unit (default 10s)")
     s.add_argument("--rate", default="1000Hz", help="sampling rate (default 1000Hz)")
-    s.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    s.add_argument("--seed", type=seed_type, default=0, help="random seed (default 0)")
     s.add_argument("--depths", default="0.3,3m", help="nearest and farthest content depth (default 0.3,3m)")
     s.add_argument("--out", required=True, help="CSV to write: t_s,fx_m,fy_m,fz_m,event")
     s.add_argument("--force", action="store_true", help="overwrite an existing file")
@@ -64,7 +64,7 @@ def _common_replay_flags(p):
     p.add_argument("--user", default="average", help="user profile, name or TOML path (default average)")
     p.add_argument("--display-rate", default="90Hz", help="display refresh rate (default 90Hz)")
     p.add_argument("--tracker-noise", default="0deg", help="tracker noise, SD per eye and angle (default 0deg)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the tracker noise (default 0)")
+    p.add_argument("--seed", type=seed_type, default=0, help="seed of the tracker noise (default 0)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON on stdout")
 
 

@@ -16,6 +16,7 @@ from arcal.cli.common import (
     flag_lengths,
     flag_point,
     format_table,
+    seed_type,
     viewer_from_args,
 )
 from arcal.conventions import EYES
@@ -95,7 +96,7 @@ def register(sub):
     al.add_argument("--slip", default="0.5mm",
                     help="sd per axis of the headset's slip between the SPAAM session and use (common to both eyes; "
                          "default 0.5mm, the station profile's assumed re-wear slip; 0mm: worn as calibrated)")
-    al.add_argument("--seed", type=int, default=0, help="seed of the draws (default 0)")
+    al.add_argument("--seed", type=seed_type, default=0, help="seed of the draws (default 0)")
     al.add_argument("--json", action="store_true", help="print the result as JSON")
     al.set_defaults(func=cmd_alignment)
 

@@ -10,7 +10,7 @@ import math
 
 import numpy as np
 
-from arcal.cli.common import emit, format_table, nc_from_flag
+from arcal.cli.common import emit, format_table, nc_from_flag, seed_type
 from arcal.errors import InputError
 from arcal.io import atomic_output_dir, atomic_write_bytes, atomic_write_text, check_can_write
 from arcal.tabular import read_csv
@@ -41,14 +41,14 @@ def register(sub):
     s.add_argument("--edge-px", type=int, default=None, help="column of E = 0 (default: the centre)")
     s.add_argument("--block1", help="first-block results (CSV extent_px,correct) to plan the second block")
     s.add_argument("--repeats", type=int, default=5, help="trials per extent (default 5)")
-    s.add_argument("--seed", type=int, default=0, help="seed of the random draws (default 0)")
+    s.add_argument("--seed", type=seed_type, default=0, help="seed of the random draws (default 0)")
     s.add_argument("--force", action="store_true", help="replace existing output files")
     s.add_argument("--json", action="store_true", help="print the result as JSON")
     s.set_defaults(func=cmd_stimuli)
 
     sim = psub.add_parser("simulate", help="trials of a simulated observer (the paper's schedule) as CSV")
     _observer_flags(sim)
-    sim.add_argument("--seed", type=int, default=0, help="seed of the random draws (default 0)")
+    sim.add_argument("--seed", type=seed_type, default=0, help="seed of the random draws (default 0)")
     sim.add_argument("--out", required=True, help="CSV to write")
     sim.add_argument("--force", action="store_true", help="replace existing output files")
     sim.add_argument("--json", action="store_true", help="print the result as JSON")
@@ -58,7 +58,7 @@ def register(sub):
     _observer_flags(pl)
     pl.add_argument("--trials", default="60,120,240", help="total trials per observer (default 60,120,240)")
     pl.add_argument("--repeats", type=int, default=8, help="simulated observers per trial count (default 8)")
-    pl.add_argument("--seed", type=int, default=0, help="seed of the random draws (default 0)")
+    pl.add_argument("--seed", type=seed_type, default=0, help="seed of the random draws (default 0)")
     pl.add_argument("--json", action="store_true", help="print the result as JSON")
     pl.set_defaults(func=cmd_plan)
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import time
 
-from arcal.cli.common import emit, flag_lengths, format_table
+from arcal.cli.common import emit, flag_lengths, format_table, seed_type
 from arcal.errors import InputError
 from arcal.modes import MODE_NAMES, SCORE_MODES
 
@@ -21,7 +21,7 @@ def register(sub):
                         "(default hololens1)")
     p.add_argument("--users", type=int, required=True, help="users drawn from the adult population (arcal/population.py)")
     p.add_argument("--units", type=int, required=True, help="headset units drawn from the profile's [tolerance]")
-    p.add_argument("--seed", type=int, default=0, help="sweep seed: every draw is a function of it (default 0)")
+    p.add_argument("--seed", type=seed_type, default=0, help="sweep seed: every draw is a function of it (default 0)")
     p.add_argument("--modes", default=",".join(SCORE_MODES),
                    help=f"comma-separated rendering modes, from {', '.join(MODE_NAMES)} (default {','.join(SCORE_MODES)})")
     p.add_argument("--depths", default="0.5,1,2m", help="target depths (default 0.5,1,2m)")
