@@ -49,7 +49,7 @@ from targets.charuco import CharucoBoard, DisplayPattern
 
 __all__ = ["DisplayView", "Capture", "load_capture", "capture_profiles", "capture_device", "read_image",
            "image_size_px", "MAX_IMAGE_PIXELS",
-           "safe_relpath", "capture_alignments_path", "manifest_template", "write_manifest_json", "MANIFEST_VERSIONS", "TYPE_TAG"]
+           "safe_relpath", "capture_alignments_path", "refuse_duplicate_files", "manifest_template", "write_manifest_json", "MANIFEST_VERSIONS", "TYPE_TAG"]
 
 MAX_IMAGE_PIXELS = 64 * 1024 * 1024
 MANIFEST = "manifest.json"
@@ -279,6 +279,25 @@ def _display_pattern(t, src):
     return pattern
 
 
+def refuse_duplicate_files(paths, *, source: str, field: str, names=None) -> None:
+    """Refuse a list of image files in which one file's bytes repeat another's: the same photo
+    listed twice counts twice in a fit and shrinks its stated uncertainty (an :class:`InputError`
+    naming both). ``names``: how each entry is named in the error (default: its path)."""
+    import hashlib
+
+    seen = {}
+    for i, p in enumerate(paths):
+        try:
+            h = hashlib.sha256(Path(p).read_bytes()).hexdigest()
+        except OSError:
+            continue  # a missing or unreadable file is reported where it is read
+        name = names[i] if names is not None else str(p)
+        if h in seen:
+            raise InputError(f"{name} is the same image as {seen[h]} (identical bytes): each photo counts once; "
+                             "remove the copy", source=source, field=field)
+        seen[h] = name
+
+
 def _intrinsics_images(v, folder, src):
     if isinstance(v, str):  # a glob inside the folder
         safe_relpath(folder, v, source=src, field="intrinsics")
@@ -376,10 +395,14 @@ def load_capture(folder, *, allow_missing_poses: bool = False) -> Capture:
                      if "intrinsics_board" in targets else (None, None))
     pattern = _display_pattern(targets["display_pattern"], src) if "display_pattern" in targets else None
     intr = _intrinsics_images(m.get("intrinsics", []), folder, src)
+    refuse_duplicate_files(intr, source=src, field="intrinsics", names=[str(p.relative_to(folder)) for p in intr])
     raw_views = m.get("display_views", [])
     if not isinstance(raw_views, list):
         raise InputError("must be a list of views", source=src, field="display_views")
     views = [_display_view(i, rec, folder, src, version) for i, rec in enumerate(raw_views)]
+    files = [(f"display_views[{i}]", p) for i, v in enumerate(views)
+             for p in ((v.image,) if not v.is_map else (v.map_x, v.map_y)) if p is not None]
+    refuse_duplicate_files([p for _, p in files], source=src, field="display_views", names=[n for n, _ in files])
     if not allow_missing_poses:
         for i, v in enumerate(views):
             if not v.has_pose:

@@ -55,3 +55,47 @@ def test_impossible_headsets_are_refused_before_a_capture(edit, field, capsys, t
     monkeypatch.chdir(tmp_path)
     _one_bad(["station", "simulate", "--headset", "h.toml", "--out", "cap"], capsys, tmp_path,
              names=["h.toml", field])
+
+
+def test_a_photo_given_twice_is_refused(tmp_path, capsys, monkeypatch):
+    """OpenCV's sample photos with one copied under another name (identical bytes), and with one
+    re-saved losslessly as PNG (other bytes, the same corners): each refused, naming both; the 13
+    copies of one photo of the issue are the first case twelve times."""
+    import shutil
+
+    from PIL import Image
+
+    from tests.test_camera_photos import SAMPLES
+
+    paths = sorted(SAMPLES.glob("left[0-9][0-9].jpg"))
+    assert len(paths) == 13, f"OpenCV's sample photos not in {SAMPLES}: install opencv-doc (make env)"
+    (tmp_path / "board.toml").write_text('kind = "chessboard"\ncorners = [9, 6]\nsquare = "25mm"\n')
+    for name, copy in (("bytes", lambda src, d: shutil.copy(src, d / "left99.jpg")),
+                       ("pose", lambda src, d: Image.open(src).save(d / "left99.png"))):
+        d = tmp_path / name
+        d.mkdir()
+        for p in paths:
+            shutil.copy(p, d / p.name)
+        copy(paths[0], d)
+        monkeypatch.chdir(tmp_path)
+        err = _one_bad(["calibrate", "camera", "--images", f"{name}/left*", "--board", "board.toml",
+                        "--out", "cam.cameramodel"], capsys, tmp_path, names=["left01", "left99"])
+        assert ("identical bytes" if name == "bytes" else "same photo") in err
+
+
+@pytest.mark.parametrize("key", ["intrinsics", "display_views"])
+def test_a_capture_listing_an_image_twice_is_refused(station_capture, station_calibrated, tmp_path, capsys, monkeypatch,
+                                                    key):
+    import json
+    import shutil
+
+    cap = tmp_path / "cap"
+    shutil.copytree(station_capture, cap)
+    m = json.loads((cap / "manifest.json").read_text())
+    m[key].append(dict(m[key][0]))
+    (cap / "manifest.json").write_text(json.dumps(m))
+    monkeypatch.chdir(tmp_path)
+    cmd = (["calibrate", "camera", "cap", "--out", "cam.cameramodel"] if key == "intrinsics" else
+           ["calibrate", "display", "cap", "--camera", str(station_calibrated / "cam.cameramodel"), "--out", "d.json"])
+    err = _one_bad(cmd, capsys, tmp_path, names=["manifest.json", key])
+    assert "identical bytes" in err

@@ -265,6 +265,9 @@ def _camera_inputs(args):
     paths = sorted(Path(p) for p in globmod.glob(args.images) if Path(p).is_file())
     if not paths:
         raise InputError("no images matched", source=args.images, field="--images")
+    from calibration.capture import refuse_duplicate_files
+
+    refuse_duplicate_files(paths, source=args.images, field="--images")
     hw = None
     if args.corner_window is not None:
         hw = _positive_px(args.corner_window, "--corner-window")
@@ -275,6 +278,30 @@ def _camera_inputs(args):
         raise InputError(f"board ({board.kind} {board.size[0]} x {board.size[1]}, from {args.board}) not found in any "
                          f"of the {len(paths)} images", source=args.images, field="--board")
     return np.stack(grids), board.spacing_m, size, names, skipped, None, board.as_dict()
+
+
+#: two views whose detected corners agree to within this RMS (px) show the board at one pose: the
+#: same photo (re-saved, or copied under another name)
+SAME_POSE_RMS_PX = 0.05
+
+
+def _refuse_repeated_poses(obs, names) -> None:
+    """Refuse observations of which two put the board's corners at the same pixels (an
+    :class:`InputError` naming both): a repeated photo counts twice in the fit, and its halves
+    cross-validate against themselves."""
+    g = np.asarray(obs, float)
+    flat = g.reshape(len(g), -1, g.shape[-1])
+    xy, w = flat[..., :2], (flat[..., 2] > 0) if flat.shape[-1] > 2 else np.ones(flat.shape[:2], bool)
+    for i in range(len(g)):
+        for j in range(i):
+            both = w[i] & w[j]
+            if both.sum() < 4:
+                continue
+            d = xy[i][both] - xy[j][both]
+            if float(np.sqrt(np.mean(np.sum(d * d, axis=1)))) < SAME_POSE_RMS_PX:
+                raise InputError(f"{names[i]} shows the board where {names[j]} does (its corners within "
+                                 f"{SAME_POSE_RMS_PX:g} px): the same photo twice counts once; remove the copy",
+                                 source=str(names[i]), field="images")
 
 
 def cmd_camera(args) -> int:
@@ -298,6 +325,7 @@ def cmd_camera(args) -> int:
     if not dist > 0:
         raise InputError("must be > 0", field="--uncertainty-distance")
     obs, spacing, size, names, skipped, xyz, board_d = _camera_inputs(args)
+    _refuse_repeated_poses(obs, names)
     if skipped:
         warnings.warn(ArcalWarning(f"left out {len(skipped)} image(s) without the board: "
                                    + ", ".join(Path(s).name for s in skipped)))
