@@ -118,6 +118,40 @@ def view_matrix_from_pose(position_m, orientation_xyzw) -> np.ndarray:
 # -- calibration files --------------------------------------------------------------------------
 
 
+#: P's centre may sit this far from the no-parallax point the file records (the SPAAM fit's
+#: centre and the eye model's point differ by the fit's noise, a few mm at most)
+P_CENTRE_TOLERANCE_M = 0.02
+#: the largest pixel aspect (fx / fy) a display's P may have
+P_ASPECT_MAX = 1.1
+
+
+def _check_projection(P, eye, N_m, screen, src):
+    """Refuse a P that contradicts the rest of its file: its centre (P's null space) far from the
+    eye's no-parallax point (another eye's P, another calibration's), a screen not in front of
+    it, or pixels far from square (an edited P: the frustum's angles lose their order)."""
+    field = f"eyes.{eye}.P"
+    _, _, Vt = np.linalg.svd(P)
+    h = Vt[-1]
+    if abs(h[3]) < 1e-12 * np.linalg.norm(h[:3]):
+        raise InputError("has its centre at infinity (an affine P): not an eye's projection", source=src, field=field)
+    C = h[:3] / h[3]
+    off = float(np.linalg.norm(C - N_m))
+    if not off <= P_CENTRE_TOLERANCE_M:
+        other = "the other eye's" if abs(C[0] + N_m[0]) < P_CENTRE_TOLERANCE_M and abs(C[0]) > 0.01 else "another"
+        raise InputError(f"has its centre at {np.round(C * 1e3, 1).tolist()} mm, {off * 1e3:.1f} mm from this eye's "
+                         f"no-parallax point {np.round(N_m * 1e3, 1).tolist()} mm that the file records: it is "
+                         f"{other} projection (left and right swapped, or edited)", source=src, field=field)
+    if screen is not None and not screen.distance_from(C) > 0:
+        raise InputError("puts the eye beyond its screen (the screen is not in front of P's centre)", source=src,
+                         field=field)
+    M = P[:, :3]
+    fy_over_fx = float(np.linalg.norm(np.cross(M[1], M[2])) / max(np.linalg.norm(np.cross(M[0], M[2])), 1e-300))
+    aspect = max(fy_over_fx, 1 / fy_over_fx) if fy_over_fx > 0 else math.inf
+    if not aspect <= P_ASPECT_MAX:
+        raise InputError(f"has pixels {aspect:.3g} times as tall as wide (or wide as tall): a display's P has square "
+                         f"pixels to within {P_ASPECT_MAX:g}", source=src, field=field)
+
+
 def load_for_export(path, *, resolution=None) -> dict:
     """Read a calibration file for export: per eye ``P`` (3, 4), ``width_px``, ``height_px``, the
     screen (or None), the centre of rotation and the no-parallax offset (or None)."""
@@ -135,10 +169,12 @@ def load_for_export(path, *, resolution=None) -> dict:
         d = raw["eyes"][e]
         if "P" not in d:
             raise InputError("missing (the eye's 3x4 projection)", source=src, field=f"eyes.{e}.P")
-        try:
-            P = np.asarray(d["P"], float)
-        except (TypeError, ValueError):
-            raise InputError("not numeric", source=src, field=f"eyes.{e}.P") from None
+        rows_ = d["P"]
+        if not (isinstance(rows_, list) and all(isinstance(r, list) for r in rows_) and
+                all(isinstance(v, (int, float)) and not isinstance(v, bool) for r in rows_ for v in r)):
+            raise InputError("must be a 3x4 matrix of numbers (a list of 3 rows of 4; no strings)", source=src,
+                             field=f"eyes.{e}.P")
+        P = np.asarray(rows_, float)
         if P.shape != (3, 4) or not np.all(np.isfinite(P)):
             raise InputError("must be a finite 3x4 matrix", source=src, field=f"eyes.{e}.P")
         if display is not None:
@@ -151,6 +187,8 @@ def load_for_export(path, *, resolution=None) -> dict:
         if isinstance(d.get("nc_mm"), (int, float)) and 0 <= d["nc_mm"] <= 20:  # a per-eye nc fit (gc-eye-nc)
             nc_e = float(d["nc_mm"]) * 1e-3
         model_e = EyeModel(nc_m=nc_e, alpha_nasal_rad=alpha[0], alpha_inferior_rad=alpha[1])
+        _check_projection(P, e, cal["centers_m"][i] + np.array(model_e.offset_straight_m(e)),
+                          display.screen(e) if display is not None else None, src)
         eyes[e] = {"P": P, "width_px": int(W), "height_px": int(H),
                    "screen": display.screen(e) if display is not None else None, "model": model_e,
                    "rotation_center_m": cal["centers_m"][i],

@@ -99,3 +99,38 @@ def test_a_capture_listing_an_image_twice_is_refused(station_capture, station_ca
            ["calibrate", "display", "cap", "--camera", str(station_calibrated / "cam.cameramodel"), "--out", "d.json"])
     err = _one_bad(cmd, capsys, tmp_path, names=["manifest.json", key])
     assert "identical bytes" in err
+
+
+def _moved(P, t):
+    """P of the same eye moved by t (m): its centre at C + t."""
+    import numpy as np
+
+    T = np.eye(4)
+    T[:3, 3] = -np.asarray(t, float)
+    return (np.asarray(P) @ T).tolist()
+
+
+@pytest.mark.parametrize("case", ["behind", "swapped", "anisotropic", "string"])
+def test_export_refuses_a_p_that_contradicts_its_file(case, station_capture, station_calibrated, tmp_path, capsys,
+                                                       monkeypatch):
+    import json
+
+    import numpy as np
+
+    monkeypatch.chdir(tmp_path)
+    assert main(["calibrate", "spaam", str(station_capture), "--display", str(station_calibrated / "display.json"),
+                 "--out", "good.json"]) == 0
+    assert main(["export", "openxr", "good.json"]) == 0  # the control: the file as written exports
+    capsys.readouterr()
+    d = json.loads((tmp_path / "good.json").read_text())
+    L, R = d["eyes"]["left"], d["eyes"]["right"]
+    if case == "behind":
+        L["P"] = _moved(L["P"], [0.0, 0.0, 10.0])
+    elif case == "swapped":
+        L["P"], R["P"] = R["P"], L["P"]
+    elif case == "anisotropic":
+        L["P"] = (np.diag([1.0, 1.3, 1.0]) @ np.asarray(L["P"])).tolist()
+    else:
+        L["P"][0][0] = str(L["P"][0][0])
+    (tmp_path / "bad.json").write_text(json.dumps(d))
+    _one_bad(["export", "openxr", "bad.json", "--out", "x.json"], capsys, tmp_path, names=["bad.json", "eyes.left.P"])
