@@ -133,8 +133,8 @@ def load_evaluation_capture(folder) -> EvaluationCapture:
         if not isinstance(v, dict):
             raise InputError("must be a table", source=src, field=f)
         mode = v.get("mode")
-        if not isinstance(mode, str) or not mode:
-            raise InputError(f"must name the rendering mode (e.g. one of {', '.join(MODE_NAMES)})", source=src,
+        if not isinstance(mode, str) or mode not in MODE_NAMES:
+            raise InputError(f"{mode!r} is not a rendering mode (one of {', '.join(MODE_NAMES)})", source=src,
                              field=f"{f}.mode")
         depth = v.get("depth_m")
         if isinstance(depth, bool) or not isinstance(depth, (int, float)) or not (0.05 <= depth <= 100):
@@ -146,9 +146,18 @@ def load_evaluation_capture(folder) -> EvaluationCapture:
             T = np.asarray(v.get("T_head_target"), float)
         except (TypeError, ValueError):
             T = np.zeros(0)
-        if T.shape != (4, 4) or not np.all(np.isfinite(T)) or abs(np.linalg.det(T[:3, :3]) - 1) > 1e-6:
-            raise InputError("must be a 4x4 rigid transform (rotation and translation)", source=src,
-                             field=f"{f}.T_head_target")
+        if (T.shape != (4, 4) or not np.all(np.isfinite(T)) or abs(np.linalg.det(T[:3, :3]) - 1) > 1e-6
+                or np.abs(T[:3, :3].T @ T[:3, :3] - np.eye(3)).max() > 1e-6 or np.abs(T[3] - [0, 0, 0, 1]).max() > 0):
+            raise InputError("must be a 4x4 rigid transform (an orthonormal rotation, a translation, last row "
+                             "0 0 0 1)", source=src, field=f"{f}.T_head_target")
+        # the view's stated depth and fixation are the target's: a row must not report another depth
+        tol = max(0.005, 0.01 * depth)
+        if abs(-T[2, 3] - depth) > tol:
+            raise InputError(f"{depth:g} m contradicts the target's pose (T_head_target puts it {-T[2, 3]:g} m "
+                             "ahead)", source=src, field=f"{f}.depth_m")
+        if abs(-fix[2] - depth) > tol:
+            raise InputError(f"fixates {-fix[2]:g} m ahead while the target is at {depth:g} m (the eyes fixate "
+                             "the target)", source=src, field=f"{f}.fixation_m")
         eyes = v.get("eyes")
         if not isinstance(eyes, dict) or set(eyes) != set(EYES):
             raise InputError("must have a \"left\" and a \"right\" entry", source=src, field=f"{f}.eyes")
@@ -160,6 +169,10 @@ def load_evaluation_capture(folder) -> EvaluationCapture:
             paths = {k: safe_relpath(folder, rec.get(k), source=src, field=f"{f}.eyes.{e}.{k}")
                      for k in ("camera", "display_off", "display_on")}
             shots[e] = EyeShot(**paths)
+        for j, w in enumerate(out):
+            if any(w.eyes[e].display_on == shots[e].display_on for e in EYES):
+                raise InputError(f"shows the same photos as views[{j}] ({shots['left'].display_on.name}): each view "
+                                 "counts once", source=src, field=f"{f}.eyes")
         out.append(EvaluationView(mode, float(depth), fix, T, shots))
     return EvaluationCapture(folder, {"kind": "card", "height_m": float(h)}, out)
 

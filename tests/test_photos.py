@@ -125,6 +125,19 @@ def test_bad_captures_are_refused_with_one_line(photos, capsys, tmp_path):
     bad["views"][0]["T_head_target"][0][0] = 2.0
     put(bad)
     _one_line(capsys, ["score", "--images", str(c)], "views[0].T_head_target", "rigid")
+    # a sheared pose (det 1, not orthonormal), an unknown mode, a depth or a fixation the target's
+    # pose contradicts, a view listed twice
+    for edit, field, words in (
+            (lambda b: b["views"][0]["T_head_target"][0].__setitem__(1, 0.3), "views[0].T_head_target", "rigid"),
+            (lambda b: b["views"][0].__setitem__("mode", "banana"), "views[0].mode", "banana"),
+            (lambda b: b["views"][0].__setitem__("depth_m", 3.0), "views[0].depth_m", "contradicts"),
+            (lambda b: b["views"][0]["fixation_m"].__setitem__(2, -2.0), "views[0].fixation_m", "fixates"),
+            (lambda b: b["views"].append(json.loads(json.dumps(b["views"][0]))), f"views[{len(man['views'])}].eyes",
+             "same photos")):
+        bad = json.loads(json.dumps(man))
+        edit(bad)
+        put(bad)
+        _one_line(capsys, ["score", "--images", str(c)], field, words)
     bad = json.loads(json.dumps(man))
     bad["views"][1]["eyes"]["left"]["display_on"] = "../../etc/passwd"
     put(bad)
