@@ -303,6 +303,7 @@ def measure_display_models(capture, model, *, optics: str = "plane", progress=No
         if optics == "auto" and len(positions) < 2 and capture.display_size_m is None:
             candidates = ["plane"]
         fitted = {}
+        last_exc = None
         for m in candidates:
             if progress:
                 progress(f"display: {eye} eye, {m} model")
@@ -310,11 +311,12 @@ def measure_display_models(capture, model, *, optics: str = "plane", progress=No
                 fitted[m] = fit_display_model(eye, views, model, capture.display_size_px, m,
                                               physical_size_m=capture.display_size_m)
             except DegenerateError as exc:
-                if optics != "auto":
+                if optics != "auto" or len(candidates) == 1:
                     raise
+                last_exc = exc
                 warnings.append(f"{eye} eye: the {m} model cannot be fitted here ({exc})")
         if not fitted:
-            raise DegenerateError(f"{eye} eye: no display model could be fitted")
+            raise DegenerateError(f"{eye} eye: no display model could be fitted ({last_exc})")
         if optics == "auto":
             chosen, rec = _choose(eye, views, model, capture.display_size_px, capture.display_size_m,
                                   [m for m in OPTICS_MODELS if m in fitted], fitted, progress, _floor_px(views))

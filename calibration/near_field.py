@@ -380,13 +380,20 @@ def with_near_field(cal, rows, display, eye_model, *, slip_sd_m: float = 0.0, so
     screens = [display.screens[e] for e in EYES]
     res = near_field_update(rows, screens=screens, eye_model=eye_model, centers_m=C, joint_jacobian=J,
                             joint_noise_cov_m2=N6, display_cov14=Sd, slip_sd_m=slip_sd_m)
+    # the settings see the no-parallax points (N = C + n0 of the assumed eye): the centres' reported
+    # covariance carries the assumed eye's lateral error again (calibration.posterior's term), which
+    # no setting reduces; predictions draw that term themselves (another eye, the same rays), so
+    # the joint noise they take stays without it, and so does the IPD (a separation of N)
+    from calibration.posterior import eye_model_cov
+
+    cov_c = res.cov_m2 + eye_model_cov()
     eyes = {}
     for i, e in enumerate(EYES):
         sl = slice(3 * i, 3 * i + 3)
         old = post.eyes[e] if post is not None else None
         meas = cal.eyes[e].rotation_center_m
         eyes[e] = EyePosteriorEye(
-            rotation_center_m=res.centers_m[sl], sd_m=np.sqrt(np.diag(res.cov_m2[sl, sl])), cov_m2=res.cov_m2[sl, sl],
+            rotation_center_m=res.centers_m[sl], sd_m=np.sqrt(np.diag(cov_c[sl, sl])), cov_m2=cov_c[sl, sl],
             measured_m=old.measured_m if old is not None else meas,
             measured_sd_m=old.measured_sd_m if old is not None else np.asarray(unc.eyes[e].sd_m, float),
             measured_cov_m2=old.measured_cov_m2 if old is not None else np.asarray(unc.eyes[e].cov_m2, float),
@@ -395,7 +402,7 @@ def with_near_field(cal, rows, display, eye_model, *, slip_sd_m: float = 0.0, so
             prior_sd_m=old.prior_sd_m if old is not None else np.zeros(3),
             prior_weight=old.prior_weight if old is not None else np.zeros(3))
     used = dict(post.used) if post is not None else {"source": "none (--eye-prior off): the measurement alone"}
-    new_post = EyePosterior(frozen_map(eyes), res.cov_m2[:3, 3:], res.joint_jacobian, res.joint_noise_cov_m2,
+    new_post = EyePosterior(frozen_map(eyes), cov_c[:3, 3:], res.joint_jacobian, res.joint_noise_cov_m2,
                             res.ipd_mm, res.ipd_sd_mm,
                             post.ipd_measured_mm if post is not None else cal.ipd_mm,
                             post.ipd_measured_sd_mm if post is not None else unc.ipd_sd_mm,

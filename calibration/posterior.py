@@ -23,7 +23,7 @@ left-right covariance is the display's, through the one station camera):
 Where the measurement is strong (lateral sd 0.4 mm against the prior's 2.2 mm) it wins; where it
 is weak (C's depth, sd 1.5-2.2 mm in docs/calibration.md's example, against the prior's 2.4 mm)
 the posterior leans on the prior. The measurement's covariance includes the mean eye's lateral
-error (:func:`_eye_model_cov`). The IPD follows from the posterior centres as the renderer
+error (:func:`eye_model_cov`). The IPD follows from the posterior centres as the renderer
 uses them: the no-parallax separation ``|N_R - N_L|``, ``N = C + n0`` with the calibration's eye
 model, its variance ``g^T S_post g`` (``g`` the separation's gradient). With the device's IPD setting (1 mm sd on the shipped profiles) the IPD's posterior is
 tighter than either: on a 0.7 m display a 1 mm IPD error is 3 arcmin at 2 m, and SPAAM's IPD alone
@@ -49,7 +49,7 @@ from arcal.conventions import EYES, euler
 from arcal.eye import EyeModel, eye_sign, rotation_center_for_ipd
 from arcal.population import ADULTS, SEATING_SD_M
 
-__all__ = ["joint_prior", "eye_posterior", "with_eye_prior", "apply_eye_prior", "DISAGREEMENT_SD"]
+__all__ = ["joint_prior", "eye_posterior", "with_eye_prior", "apply_eye_prior", "eye_model_cov", "DISAGREEMENT_SD"]
 
 #: A measurement this many combined sd from the prior is flagged.
 DISAGREEMENT_SD = 4.0
@@ -77,7 +77,7 @@ def _eye_spread_cov(eye: str) -> np.ndarray:
 
 
 @functools.lru_cache(maxsize=1)
-def _eye_model_cov() -> np.ndarray:
+def eye_model_cov() -> np.ndarray:
     """Covariance (6, 6) of the error SPAAM's centres carry because the fit assumed the population's
     mean eye: a fixating alignment ray passes C at the lateral part of N - C, so the centre the rays
     imply is off by the lateral (x, y) part of ``n0_user - n0_mean`` (the term predict alignment
@@ -142,7 +142,7 @@ def eye_posterior(centers_m, covs_m2, *, cross_cov_m2=None, jacobians=None, nois
     # the IPD (the no-parallax separation) does not see the eye-model term (the centre and the assumed
     # eye move together there): its posterior is taken without it, the centres' with it
     Sm_ipd = Sm.copy()
-    Sm = Sm + _eye_model_cov()
+    Sm = Sm + eye_model_cov()
     Sm_inv, S0_inv = np.linalg.inv(Sm), np.linalg.inv(S0)
     S_post = np.linalg.inv(S0_inv + Sm_inv)
     S_post = 0.5 * (S_post + S_post.T)
@@ -174,7 +174,7 @@ def eye_posterior(centers_m, covs_m2, *, cross_cov_m2=None, jacobians=None, nois
         eyes[e] = EyePosteriorEye(rotation_center_m=C_post[sl], sd_m=np.sqrt(np.diag(S_post[sl, sl])),
                                   cov_m2=S_post[sl, sl], measured_m=Cm[sl], measured_sd_m=np.sqrt(np.diag(Sm[sl, sl])),
                                   measured_cov_m2=Sm[sl, sl],
-                                  eye_model_sd_m=np.sqrt(np.diag(_eye_model_cov()[sl, sl])), prior_m=C0[sl],
+                                  eye_model_sd_m=np.sqrt(np.diag(eye_model_cov()[sl, sl])), prior_m=C0[sl],
                                   prior_sd_m=np.sqrt(np.diag(S0[sl, sl])), prior_weight=I_K.diagonal()[sl])
     post_ipd = post_ipd_sd = None
     if ipd_mm is not None and eye_model is not None:

@@ -97,7 +97,7 @@ def test_posterior_closed_form_and_fallback():
     precision-weighted mean written out); a weak measurement falls back to the prior, a strong one
     wins, the device's IPD setting tightens the IPD, and a measurement far from any user is
     flagged."""
-    from calibration.posterior import _eye_model_cov, apply_eye_prior, joint_prior
+    from calibration.posterior import apply_eye_prior, eye_model_cov, joint_prior
 
     C0, S0 = joint_prior()
 
@@ -111,7 +111,7 @@ def test_posterior_closed_form_and_fallback():
 
     sd = [0.4e-3, 0.4e-3, 2e-3]
     r = apply_eye_prior(result(sd))
-    Sm = np.diag(np.square(sd * 2)) + _eye_model_cov()  # SPAAM's own sd and the mean eye's lateral error
+    Sm = np.diag(np.square(sd * 2)) + eye_model_cov()  # SPAAM's own sd and the mean eye's lateral error
     Cm = C0 + np.tile([0, 0, 1.5e-3], 2)
     want = np.linalg.solve(np.linalg.inv(S0) + np.linalg.inv(Sm), np.linalg.solve(S0, C0) + np.linalg.solve(Sm, Cm))
     got = np.concatenate([r["eyes"][e]["rotation_center_m"] for e in ("left", "right")])

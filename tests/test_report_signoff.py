@@ -150,9 +150,15 @@ def test_report_html_has_verdict_quality_and_provenance(demo):
     page = (demo / "report.html").read_text()
     rep = json.loads((demo / "report.json").read_text())
     v = rep["verdict"]
-    assert re.search(r"Verdict: <span class='st \w+'>(PASS|FAIL|MARGINAL)</span>", page)
+    # the sign-off first (the unit's verdicts, the wearer's), then the scored point values apart
+    assert re.search(r"<h3>The unit: within tolerance <span class='st \w+'>", page)
+    assert re.search(r"<h3>The unit: registration <span class='st \w+'>", page)
+    assert re.search(r"<h3>The wearer <span class='st \w+'>", page)
+    assert re.search(r"Scored in this simulated world \(point values\): <span class='st \w+'>(PASS|FAIL|MARGINAL)</span>",
+                     page)
+    assert set(rep["verdicts"]) == {"unit", "wearer"} and rep["verdicts"]["unit"]["registration"]["records"]
     assert v["mode"] == "calibrated" and len(v["depths"]) == 4
-    assert page.index("id='verdict'") < page.index("id='quality'") < page.index("id='results'")
+    assert page.index("id='signoff'") < page.index("id='verdict'") < page.index("id='quality'") < page.index("id='results'")
     for alt in ("camera residual vector field and histogram", "camera projection uncertainty map",
                 "display fit residual and distance per eye", "SPAAM per-alignment residuals and leave-one-out errors",
                 "simulation check: estimate error over reported sd"):
@@ -179,7 +185,9 @@ def test_report_html_has_verdict_quality_and_provenance(demo):
     assert "display fit residual vector field, left eye" in page
     # the camera's residual count and outliers agree with mrcal's own solution in the model file
     cam = rep["calibration_quality"]["camera"]
-    assert cam["n_corners"] + cam["n_outliers"] + cam["n_not_detected"] == 6 * 9 * 20
+    from arcal.profiles import load_station
+
+    assert cam["n_corners"] + cam["n_outliers"] + cam["n_not_detected"] == 6 * 9 * load_station("default").intrinsics_images
     # provenance at the foot: version, date, command line, and the hash of the calibration file itself
     foot = page[page.index("<footer id='provenance'>"):]
     assert rep["provenance"]["arcal_version"] in foot and "command line" in foot and "UTC" in foot

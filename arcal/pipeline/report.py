@@ -148,7 +148,8 @@ def _display_quality(disp: dict, capture_path: Path | None, camera_path: Path | 
 
 def _display_residuals(capture_path: Path, camera_path: Path, disp: dict, detections=None) -> dict:
     """Per eye: each detected pattern corner's residual under the fitted screen (display.json),
-    through the calibrated camera at the rig's reported pose: detected minus projected, camera px.
+    through the calibrated camera at the view's pose as the fit left it (display.json's ``views``;
+    else the rig's reported one): detected minus projected, camera px.
     The same corners and geometry as the fit (:func:`calibration.display.measure_display`);
     ``detections``: the fit's own, one per display view (``arcal demo`` hands them on), else the
     pattern is detected in the views again."""
@@ -166,13 +167,20 @@ def _display_residuals(capture_path: Path, camera_path: Path, disp: dict, detect
     out = {e: {"points_px": [], "residuals_px": []} for e in EYES}
     if detections is not None and len(detections) != len(cap.display_views):
         detections = None
+    seen = {e: 0 for e in EYES}
     for k, v in enumerate(cap.display_views):
         if not v.has_pose:
             continue
         det = detections[k] if detections is not None else detect_charuco(
             read_image(v.image, expect_size_px=cap.camera_size_px), cap.display_pattern.board, source=str(v.image))
-        X = display.screen(v.eye).seen_point(by_id[det.ids], v.camera_position_m)  # through its optics, if any
-        q = mrcal.project(np.ascontiguousarray((X - v.camera_position_m) @ v.R_head_cam), *model.intrinsics())
+        # the view's pose as the fit left it (refined within the rig's sd, where display.json records it)
+        fitted = ((disp["eyes"].get(v.eye) or {}).get("views") or [])
+        rec = fitted[seen[v.eye]] if seen[v.eye] < len(fitted) and isinstance(fitted[seen[v.eye]], dict) else {}
+        seen[v.eye] += 1
+        pos = np.asarray(rec.get("camera_position_m", v.camera_position_m), float)
+        R = np.asarray(rec.get("camera_R_head_cam", v.R_head_cam), float)
+        X = display.screen(v.eye).seen_point(by_id[det.ids], pos)  # through its optics, if any
+        q = mrcal.project(np.ascontiguousarray((X - pos) @ R), *model.intrinsics())
         out[v.eye]["points_px"].append(det.corners_px)
         out[v.eye]["residuals_px"].append(det.corners_px - q)
     res = {}
