@@ -53,6 +53,10 @@ def read_csv(path, columns: dict, *, optional: dict | None = None, min_rows: int
     if not header:
         raise InputError("empty file; expected a header line with " + ",".join(columns), source=str(p))
     reader.fieldnames = header
+    dup = sorted({h for h in header if header.count(h) > 1})
+    if dup:
+        raise InputError(f"the header names column {dup[0]!r} more than once: which one is meant cannot be told",
+                         source=str(p), field=dup[0])
     missing = [c for c in columns if c not in header]
     if missing:
         raise InputError(

@@ -134,3 +134,23 @@ def test_export_refuses_a_p_that_contradicts_its_file(case, station_capture, sta
         L["P"][0][0] = str(L["P"][0][0])
     (tmp_path / "bad.json").write_text(json.dumps(d))
     _one_bad(["export", "openxr", "bad.json", "--out", "x.json"], capsys, tmp_path, names=["bad.json", "eyes.left.P"])
+
+
+@pytest.mark.parametrize("rows, extra, field", [
+    ("0,0,0,-0.5\n1,0,0,-0.5\n36001,0,0,-0.5\n36002,0,0,-0.5\n", [], "t_s"),   # a 10-hour pause
+    ("0,0,0,-0.5\n1,0,0,-0.5\n2,0,0,-0.5\n5,0,0,-0.5\n", ["--latency", "6s"], "--latency"),  # latency > trace
+])
+def test_gaze_replay_refuses_times_it_cannot_mean(rows, extra, field, tmp_path, capsys, monkeypatch):
+    (tmp_path / "t.csv").write_text("t_s,fx_m,fy_m,fz_m\n" + rows)
+    monkeypatch.chdir(tmp_path)
+    _one_bad(["gaze", "replay", "t.csv", "--frames-out", "f.csv", *extra], capsys, tmp_path, names=[field])
+
+
+def test_a_csv_naming_a_column_twice_is_refused(tmp_path, capsys, monkeypatch):
+    (tmp_path / "al.csv").write_text("eye,u_px,v_px,x_m,y_m,z_m,x_m\nleft,1,2,0,0,-1,0.5\n")
+    from arcal.errors import InputError
+    from arcal.tabular import read_csv
+
+    with pytest.raises(InputError) as exc:
+        read_csv(tmp_path / "al.csv", {"eye": str, "x_m": float})
+    assert exc.value.field == "x_m" and "al.csv" in str(exc.value)

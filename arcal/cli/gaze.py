@@ -215,6 +215,28 @@ def _event_rows(sm):
     return rows
 
 
+#: the longest pause between two samples a replay holds through (a longer one is two recordings)
+MAX_SAMPLE_GAP_S = 10.0
+
+
+def _check_trace_times(trace, latency_s: float, source) -> None:
+    """Refuse a trace whose times the replay cannot mean: a latency as long as the trace (every
+    frame would show the first sample), a pause between samples over :data:`MAX_SAMPLE_GAP_S`
+    (the replay would hold one sample through it)."""
+    t = np.asarray(trace.t_s, float)
+    span = float(t[-1] - t[0]) if len(t) else 0.0
+    if latency_s >= span:
+        raise InputError(f"a latency of {latency_s:g} s is not shorter than the trace ({span:g} s): every frame would "
+                         "show its first sample", field="--latency")
+    if len(t) > 1:
+        d = np.diff(t)
+        k = int(np.argmax(d))
+        if d[k] > MAX_SAMPLE_GAP_S:
+            raise InputError(f"rows {k + 2} and {k + 3} are {d[k]:g} s apart (at t = {t[k]:g} s): a pause over "
+                             f"{MAX_SAMPLE_GAP_S:g} s is two recordings; split the trace there", source=str(source),
+                             field="t_s")
+
+
 def cmd_replay(args) -> int:
     from arcal.gaze.replay import replay
     from arcal.io import atomic_write_bytes, check_can_write
@@ -226,6 +248,7 @@ def cmd_replay(args) -> int:
     latency = _latency(args.latency)
     noise = _noise(args.tracker_noise)
     headset, user, display, prepared = _setup(args)
+    _check_trace_times(prepared.trace, latency, args.trace)
     if args.strategy in ("filter", "saccade-aware"):
         import scipy.linalg  # noqa: F401  (imported before the clock starts: the filter uses them)
         import scipy.signal  # noqa: F401
@@ -274,6 +297,7 @@ def cmd_sweep(args) -> int:
     noise = _noise(args.tracker_noise)
     with atomic_output_dir(args.out, force=args.force) as tmp:
         headset, user, display, prepared = _setup(args)
+        _check_trace_times(prepared.trace, float(np.max(lat)), args.trace)
         t0 = time.perf_counter()
         res = sweep(prepared, display, latencies_s=lat, tracker_rates_hz=rates, strategies=strategies,
                     display_rate_hz=display_rate, tracker_noise_rad=noise, seed=args.seed, progress=progress)
