@@ -163,7 +163,15 @@ def read_image(path: Path, *, expect_size_px: tuple[int, int] | None = None, sou
             if expect_size_px is not None and (w, h) != tuple(expect_size_px):
                 raise InputError(f"image is {w} x {h} px, the others (or the manifest) say "
                                  f"{expect_size_px[0]} x {expect_size_px[1]}", source=src)
-            arr = np.asarray(im.convert("L") if im.mode not in ("L", "RGB") else im)
+            if im.mode in ("I;16", "I;16L", "I;16B", "I;16N", "I"):
+                # 16-bit grey (a machine-vision camera's): scaled to 8 bits over its full range, not
+                # clipped at 255 (PIL's convert("L") saturates everything above it)
+                a = np.asarray(im).astype(np.float64)
+                if a.size and (a.min() < 0 or a.max() > 65535):
+                    raise InputError(f"a {im.mode} image with values outside 0..65535", source=src)
+                arr = np.round(a * (255.0 / 65535.0)).astype(np.uint8)
+            else:
+                arr = np.asarray(im.convert("L") if im.mode not in ("L", "RGB") else im)
     except InputError:
         raise
     except Exception as exc:  # PIL raises many kinds for a broken file

@@ -125,7 +125,8 @@ def _int_pair(v, *, source, field, least):
     if (not isinstance(v, list) or len(v) != 2 or not all(isinstance(x, int) and not isinstance(x, bool) for x in v)):
         raise InputError(f"must be two whole numbers [across, down], got {v!r}", source=source, field=field)
     if min(v) < least or max(v) > 1000:
-        raise InputError(f"{v[0]} x {v[1]} is not a usable board (each at least {least})", source=source, field=field)
+        raise InputError(f"{v[0]} x {v[1]} is not a usable board (each from {least} to 1000)", source=source,
+                         field=field)
     return (int(v[0]), int(v[1]))
 
 
@@ -164,7 +165,8 @@ def board_from_dict(d: dict, *, source: str = "board") -> Board:
         if k not in d and k != "dictionary":
             raise InputError(f"missing (a {kind} board needs {', '.join(_KEYS[kind])})", source=source, field=k)
     if kind == "chessboard":
-        return Board(kind, _int_pair(d["corners"], source=source, field="corners", least=2),
+        # OpenCV's chessboard detector needs more than 2 inner corners each way
+        return Board(kind, _int_pair(d["corners"], source=source, field="corners", least=3),
                      _length(d["square"], source=source, field="square"), source=source)
     if kind == "charuco":
         from targets.charuco import DICTIONARIES

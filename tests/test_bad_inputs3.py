@@ -154,3 +154,18 @@ def test_a_csv_naming_a_column_twice_is_refused(tmp_path, capsys, monkeypatch):
     with pytest.raises(InputError) as exc:
         read_csv(tmp_path / "al.csv", {"eye": str, "x_m": float})
     assert exc.value.field == "x_m" and "al.csv" in str(exc.value)
+
+
+def test_a_16_bit_photo_reads_as_its_8_bit_original(tmp_path):
+    """A full-range 16-bit grey photo (a machine-vision camera's) is scaled to 8 bits, not clipped:
+    OpenCV's sample photo stored x257 in 16 bits reads back as the original's levels exactly."""
+    import numpy as np
+    from PIL import Image
+
+    from calibration.capture import read_image
+    from tests.test_camera_photos import SAMPLES
+
+    orig = np.asarray(Image.open(SAMPLES / "left01.jpg").convert("L"))
+    Image.fromarray(orig.astype(np.uint16) * 257).save(tmp_path / "p16.png")
+    assert Image.open(tmp_path / "p16.png").mode == "I;16"
+    assert np.array_equal(read_image(tmp_path / "p16.png"), orig)
