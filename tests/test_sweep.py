@@ -315,3 +315,42 @@ def test_the_cli_s_dask_sweep_calibrates_while_its_cluster_starts(tmp_path, seri
     assert "would likely finish sooner" in r.stderr and "starting 2 Dask workers meanwhile" in r.stderr
     assert res["seconds"]["cluster_start"] > 0
     _assert_same_rows(serial_table, pq.read_table(tmp_path / "c" / "results.parquet"))
+
+
+@pytest.mark.slow
+def test_resume_reruns_task_files_that_are_not_this_sweeps(tmp_path, serial_table, camera_text):
+    """A finished sweep's task files tampered with: one copied over another, one with a value scaled,
+    one truncated. ``--resume`` runs those three again and the table is the untampered sweep's."""
+    import shutil
+
+    import pyarrow as pa
+    import pyarrow.compute as pc
+    import pyarrow.parquet as pq
+
+    from arcal.pipeline.sweep import _task_path, run_sweep
+
+    out = tmp_path / "t"
+    run_sweep(_spec(), out, engine="serial", quiet=True, camera_text=camera_text)
+    shutil.copy(_task_path(out, 0, 0), _task_path(out, 1, 1))          # (0,0) copied over (1,1)
+    t = pq.read_table(_task_path(out, 0, 1))
+    i = t.column_names.index("jnd")
+    t = t.set_column(i, "jnd", pc.multiply(t.column("jnd"), pa.scalar(100.0)))
+    pq.write_table(t, _task_path(out, 0, 1))                            # jnd x 100, metadata kept
+    b = _task_path(out, 1, 0).read_bytes()
+    _task_path(out, 1, 0).write_bytes(b[: len(b) // 2])                 # truncated
+    res = run_sweep(_spec(), out, engine="serial", quiet=True, camera_text=camera_text, resume=True)
+    assert res["n_run"] == 3 and res["n_resumed"] == 1
+    _assert_same_rows(serial_table, res["table"])
+
+
+def test_a_second_sweep_on_a_running_sweeps_folder_is_refused(tmp_path, camera_text):
+    """The folder's lock held (a sweep running there): another run, even with --force, is refused."""
+    from filelock import FileLock
+
+    from arcal.pipeline.sweep import run_sweep
+
+    out = tmp_path / "busy"
+    with FileLock(tmp_path / ".busy.lock", timeout=0):
+        with pytest.raises(InputError, match="a sweep is running"):
+            run_sweep(_spec(), out, engine="serial", quiet=True, camera_text=camera_text, force=True, stop_after=0)
+    assert not out.exists()

@@ -269,8 +269,54 @@ def _task_path(folder: Path, unit: int, user: int) -> Path:
     return folder / "tasks" / f"unit{unit:05d}_user{user:06d}.parquet"
 
 
-def _write_task(folder: Path, unit: int, user: int, rows: list[dict]) -> None:
-    atomic_write_bytes(_task_path(folder, unit, user), _parquet_bytes(_table(rows)), force=True)
+def _sweep_id(spec) -> str:
+    """The sweep a task file belongs to: a hash of the settings that change any row (with the seed)."""
+    import hashlib
+
+    return hashlib.sha256(json.dumps(spec.fingerprint(), sort_keys=True, default=str).encode()).hexdigest()
+
+
+def _rows_digest(table) -> str:
+    """A hash of a task table's rows (its data without the schema's metadata)."""
+    import hashlib
+
+    import pyarrow as pa
+
+    sink = pa.BufferOutputStream()
+    with pa.ipc.new_stream(sink, table.schema.remove_metadata()) as w:
+        w.write_table(table.replace_schema_metadata(None))
+    return hashlib.sha256(sink.getvalue().to_pybytes()).hexdigest()
+
+
+def _write_task(folder: Path, unit: int, user: int, rows: list[dict], spec) -> None:
+    """A task's rows, marked with the sweep, the task and a hash of the rows: ``--resume`` keeps a
+    task file only where all three hold (:func:`_task_ok`)."""
+    t = _table(rows)
+    t = t.replace_schema_metadata({"arcal.sweep": _sweep_id(spec), "arcal.task": f"{unit},{user}",
+                                   "arcal.rows_sha256": _rows_digest(t)})
+    atomic_write_bytes(_task_path(folder, unit, user), _parquet_bytes(t), force=True)
+
+
+def _task_ok(folder: Path, unit: int, user: int, sweep_id: str) -> str | None:
+    """None where the task file is this sweep's task, complete and unaltered; else why not (it is
+    then run again)."""
+    import pyarrow.parquet as pq
+
+    p = _task_path(folder, unit, user)
+    if not p.exists():
+        return "missing"
+    try:
+        t = pq.read_table(p)
+    except Exception as exc:  # pyarrow raises many kinds for a truncated or foreign file
+        return f"unreadable ({type(exc).__name__})"
+    md = {k.decode(): v.decode() for k, v in (t.schema.metadata or {}).items()}
+    if md.get("arcal.sweep") != sweep_id:
+        return "another sweep's"
+    if md.get("arcal.task") != f"{unit},{user}":
+        return f"task {md.get('arcal.task')!r}'s"
+    if md.get("arcal.rows_sha256") != _rows_digest(t):
+        return "altered since it was written"
+    return None
 
 
 # -- engines -------------------------------------------------------------------------------------------
@@ -351,7 +397,7 @@ def _serial_loop(spec, camera_text, todo, folder, prog, stop_after):
     for k, (unit, user) in enumerate(todo):
         if stop_after is not None and k >= stop_after:
             break
-        _write_task(folder, unit, user, run_task(spec, camera_text, unit, user))
+        _write_task(folder, unit, user, run_task(spec, camera_text, unit, user), spec)
         prog.step()
 
 
@@ -465,7 +511,7 @@ def _run_dask(spec, camera_text, todo, folder, prog, *, stop_after, timings, eng
         where = {f.key: uu for f, uu in zip(futures, items)}
         for fut in as_completed(futures):
             unit, user = where[fut.key]
-            _write_task(folder, unit, user, fut.result())
+            _write_task(folder, unit, user, fut.result(), spec)
             prog.step()
             fut.release()
         timings["tasks_only"] = time.perf_counter() - t_submit
@@ -544,10 +590,47 @@ def run_sweep(spec: SweepSpec, folder, *, engine: str = "auto", workers: int = 2
         raise InputError(f"unknown engine {engine!r} ({', '.join(ENGINES)})", field="--engine")
     os.environ.setdefault("LP_NUM_THREADS", str(spec.lp_threads))  # before this process's first GL context
     folder = Path(folder)
+    lock = _sweep_lock(folder)
+    try:
+        return _run_sweep_locked(spec, folder, engine=engine, workers=workers, scheduler=scheduler, resume=resume,
+                                 force=force, quiet=quiet, stop_after=stop_after, write_results=write_results,
+                                 camera_text=camera_text, dask_engine=dask_engine, label=label,
+                                 engine_tasks=engine_tasks)
+    finally:
+        lock.release()
+        Path(lock.lock_file).unlink(missing_ok=True)
+
+
+def _sweep_lock(folder: Path):
+    """The sweep folder's exclusive lock (``.NAME.lock`` beside it), taken without waiting: a second
+    sweep on a folder where one runs is refused (it would mix its rows into the first's)."""
+    from filelock import FileLock, Timeout
+
+    folder.parent.mkdir(parents=True, exist_ok=True)
+    lock = FileLock(folder.parent / f".{folder.name}.lock", timeout=0)
+    try:
+        lock.acquire()
+    except Timeout:
+        raise InputError("a sweep is running in this folder (its lock is held): wait for it to finish, or choose "
+                         "another --out", source=str(folder), field="--out") from None
+    return lock
+
+
+def _run_sweep_locked(spec, folder, *, engine, workers, scheduler, resume, force, quiet, stop_after, write_results,
+                      camera_text, dask_engine, label, engine_tasks) -> dict:
     _check_folder(folder, spec, resume, force)
     (folder / "tasks").mkdir(parents=True, exist_ok=True)
     tasks = [(unit, user) for unit in range(spec.n_units) for user in range(spec.n_users)]
-    todo = [t for t in tasks if not _task_path(folder, *t).exists()]
+    sid = _sweep_id(spec)
+    todo = []
+    for t in tasks:
+        why = _task_ok(folder, *t, sid)
+        if why is None:
+            continue
+        if why != "missing":
+            _say(quiet, f"{label}: {_task_path(folder, *t).name} is {why}: run again")
+            _task_path(folder, *t).unlink(missing_ok=True)
+        todo.append(t)
     n_now = len(todo) if stop_after is None else min(stop_after, len(todo))
     if dask_engine is not None:
         engine, reason = "dask", "the Dask cluster given"
