@@ -169,3 +169,15 @@ def test_a_16_bit_photo_reads_as_its_8_bit_original(tmp_path):
     Image.fromarray(orig.astype(np.uint16) * 257).save(tmp_path / "p16.png")
     assert Image.open(tmp_path / "p16.png").mode == "I;16"
     assert np.array_equal(read_image(tmp_path / "p16.png"), orig)
+
+
+def test_a_mistyped_flag_and_an_unquoted_glob_get_a_hint(tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    err = _one_bad(["station", "simulate", "--out", "x", "--unitseed", "3"], capsys, tmp_path, names=["--unitseed"])
+    assert "did you mean --unit-seed" in err
+    for n in ("a.jpg", "b.jpg", "c.jpg"):
+        (tmp_path / n).write_bytes(b"")
+    # what a shell passes for an unquoted --images *.jpg
+    err = _one_bad(["calibrate", "camera", "--images", "a.jpg", "b.jpg", "c.jpg", "--board", "b.toml", "--out", "m"],
+                   capsys, tmp_path, names=["unrecognized"])
+    assert "quote it" in err

@@ -32,7 +32,7 @@ class _Parser(argparse.ArgumentParser):
 
     def error(self, message):  # noqa: D401 - argparse API
         where = self.prog.removeprefix("arcal").strip()
-        hint = _spaced_value_hint(message)
+        hint = _spaced_value_hint(message) or _stray_hint(message)
         raise ArcalError(f"{where + ': ' if where else ''}{message}{hint}")
 
 
@@ -161,6 +161,42 @@ def _flag_default(flag: str):
         return None
 
     return walk(_PARSER) if _PARSER is not None else None
+
+
+def _all_flags() -> list[str]:
+    """Every long flag any (sub)parser takes."""
+    out = set()
+
+    def walk(p):
+        for act in p._actions:
+            out.update(o for o in act.option_strings if o.startswith("--"))
+            if isinstance(act, argparse._SubParsersAction):
+                for sp in act.choices.values():
+                    walk(sp)
+
+    if _PARSER is not None:
+        walk(_PARSER)
+    return sorted(out)
+
+
+def _stray_hint(message: str) -> str:
+    """For "unrecognized arguments": a mistyped flag's nearest flags, or, where the strays are
+    existing files, that an unquoted glob was expanded by the shell."""
+    import difflib
+    import os
+
+    if not message.startswith("unrecognized arguments"):
+        return ""
+    stray = message.split(":", 1)[-1].split()
+    for word in stray:
+        if word.startswith("--"):
+            near = difflib.get_close_matches(word.split("=", 1)[0], _all_flags(), n=2, cutoff=0.75)
+            if near:
+                return f" (did you mean {' or '.join(near)}?)"
+    if stray and all(os.path.exists(w) for w in stray):
+        return (f" ({len(stray)} more file name(s): the shell expanded a glob; quote it, e.g. --images "
+                "'DIR/*.jpg')")
+    return ""
 
 
 def _spaced_value_hint(message: str) -> str:
