@@ -91,7 +91,7 @@ def _station_camera(disp_raw: dict, disp_src: str):
     return load_cameramodel(p, field="inputs.camera") if p.is_file() else None
 
 
-def _registration(cap, disp_raw, disp_src: str, tolerance_arcmin: float, seed: int) -> dict:
+def _registration(cap, disp_raw, disp_src: str, tolerance_arcmin: float, seed: int, own=None) -> dict:
     """The unit's registration verdict from the capture's registration photos, or why not judged."""
     from arcal.calfile import display_from_dict
     from arcal.report.verdicts import registration_verdict
@@ -104,7 +104,9 @@ def _registration(cap, disp_raw, disp_src: str, tolerance_arcmin: float, seed: i
         return not_judged("needs the station's registration photos (a capture with [registration]: --capture)")
     if disp_raw is None:
         return not_judged("no display measurement")
-    model = _station_camera(disp_raw, disp_src)
+    # the camera that took the capture's photos: the one the calibration's own display file was
+    # measured through (``own``), else the one the display file judged names
+    model = (_station_camera(*own) if own and own[0] is not None else None) or _station_camera(disp_raw, disp_src)
     if model is None:
         return not_judged("the display file records no station camera model (inputs.camera) that can be read")
     t_path, d_path, det_px = cap.registration
@@ -174,7 +176,8 @@ def score_verdicts(calibration: dict, calibration_path, *, capture=None, display
         unit["tolerance"] = unit_tolerance_verdict(disp_raw, headset)
         unit["tolerance"]["display"] = disp_src
     # registration: the station camera's photos of targets and of the display's dots (the capture's)
-    unit["registration"] = _registration(cap, disp_raw, disp_src, tolerance_arcmin, seed)
+    own = _display_raw(calibration, None) if display_path is not None else (disp_raw, disp_src)
+    unit["registration"] = _registration(cap, disp_raw, disp_src, tolerance_arcmin, seed, own=own)
     # the wearer: the calibration's own prediction
     wearer = {"verdict": "not judged", "records": [], "reason": "the calibration has no measured display"}
     if calibration.get("display") is not None and raw.get("display_covariance"):
