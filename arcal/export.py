@@ -238,6 +238,11 @@ def unity_export(cal: dict, *, znear_m: float = 0.05, zfar_m: float = 100.0) -> 
                    "projection": gl_frustum_from_fov(rec["fov"], znear_m=znear_m, zfar_m=zfar_m),
                    "transform_position_m": S_UNITY_HEAD @ np.asarray(rec["pose"]["position_m"]),
                    "transform_rotation_xyzw": _quat_xyzw(Ru),
+                   # the same matrices as 16 numbers each, row by row: what Unity's JsonUtility reads
+                   # (it reads float[] fields, not nested lists); docs/export.md's script
+                   "world_to_camera_rowmajor": (V @ S4).reshape(-1),
+                   "projection_rowmajor": np.asarray(gl_frustum_from_fov(rec["fov"], znear_m=znear_m,
+                                                                         zfar_m=zfar_m)).reshape(-1),
                    "width_px": rec["width_px"], "height_px": rec["height_px"],
                    "skew_residual_px": rec["skew_residual_px"], "representable": rec["representable"],
                    "optics": rec["optics"]}

@@ -250,6 +250,49 @@ def test_unity_matrices(eye_model_cal, rig, capsys):
         assert fwd_head == pytest.approx(scr.R_head_screen[:, 2], abs=1e-12)  # towards the screen
 
 
+def _read_like_json_utility(text: str, eye: str) -> dict:
+    """What docs/export.md's Unity script gets from ``JsonUtility.FromJson<ArcalExport>``: only its
+    declared fields, each a flat ``float[]`` (JsonUtility reads no nested lists) or an int."""
+    d = json.loads(text)["eyes"][eye]
+    out = {}
+    for name, n in (("world_to_camera_rowmajor", 16), ("projection_rowmajor", 16), ("transform_position_m", 3),
+                    ("transform_rotation_xyzw", 4)):
+        v = d[name]
+        assert isinstance(v, list) and len(v) == n and all(isinstance(x, (int, float)) for x in v), name
+        out[name] = [float(x) for x in v]
+    for name in ("width_px", "height_px"):
+        assert isinstance(d[name], int)
+        out[name] = d[name]
+    return out
+
+
+def _row_major(a):
+    """The script's ``RowMajor``: m[r, c] = a[4 r + c]."""
+    m = np.empty((4, 4))
+    for r in range(4):
+        for c in range(4):
+            m[r, c] = a[4 * r + c]
+    return m
+
+
+def test_unity_export_reads_as_the_documented_script_reads_it(eye_model_cal, rig, tmp_path, capsys):
+    cal, E = eye_model_cal
+    display, _ = rig
+    out = tmp_path / "unity.json"
+    rc, _, err = run(["export", "unity", str(cal), "--out", str(out)], capsys)
+    assert rc == 0, err
+    rng = np.random.default_rng(5)
+    for i, e in enumerate(("left", "right")):
+        eye = _read_like_json_utility(out.read_text(), e)
+        V, P = _row_major(eye["world_to_camera_rowmajor"]), _row_major(eye["projection_rowmajor"])
+        scr = display.screen(e)
+        X = points_in_view(scr.projection_3x4(E[i]), scr.width_px, scr.height_px, rng, 100)
+        clip = (P @ V @ np.c_[X * np.array([1.0, 1.0, -1.0]), np.ones(len(X))].T).T
+        ndc = clip[:, :2] / clip[:, 3:4]
+        q = np.stack([(ndc[:, 0] + 1) / 2 * eye["width_px"] - 0.5, (1 - ndc[:, 1]) / 2 * eye["height_px"] - 0.5], -1)
+        assert np.abs(q - p_pixels(scr.projection_3x4(E[i]), X)).max() < PX
+
+
 def test_stream_follows_the_gaze(eye_model_cal, rig, tmp_path, capsys):
     cal, _ = eye_model_cal
     display, viewer = rig
