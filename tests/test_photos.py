@@ -149,3 +149,42 @@ def test_bad_captures_are_refused_with_one_line(photos, capsys, tmp_path):
     Image.new("RGB", (64, 64)).save(c / shot["display_on"])
     _one_line(capsys, ["score", "--images", str(c)], shot["display_on"], "64 x 64")
     _one_line(capsys, ["score", "--images", str(c), "--calibration", "x.json"], "either --calibration")
+
+
+def test_mirrored_or_swapped_photos_are_refused(photos, capsys, tmp_path):
+    """Mirrored photos of one eye, or the eyes' photos swapped, keep every dot where the matcher looks
+    for it and would be scored as plausible, wrong numbers (a sign flip of the disparity): the card's
+    keystone says from where it was seen, at 0.5 m about 2 px between the eyes (the residual after a
+    similarity is 0.01 px against the right pose)."""
+    from PIL import Image
+
+    folder, _ = photos
+    man = json.loads((folder / "evaluation.json").read_text())
+
+    def copy(name):
+        c = tmp_path / name
+        shutil.copytree(folder, c)
+        return c
+
+    mirrored = copy("mirrored")
+    for view in man["views"]:
+        for k in ("display_off", "display_on"):
+            f = mirrored / view["eyes"]["left"][k]
+            Image.fromarray(np.asarray(Image.open(f))[:, ::-1].copy()).save(f)
+    _one_line(capsys, ["score", "--images", str(mirrored)], "evaluation.json", "eyes.left", "mirrored")
+
+    swapped = copy("swapped")
+    bad = json.loads(json.dumps(man))
+    for view in bad["views"]:
+        L, R = view["eyes"]["left"], view["eyes"]["right"]
+        for k in ("display_off", "display_on"):
+            L[k], R[k] = R[k], L[k]
+    (swapped / "evaluation.json").write_text(json.dumps(bad))
+    _one_line(capsys, ["score", "--images", str(swapped)], "evaluation.json", "swapped")
+
+    # both the photos and their cameras swapped: the left camera then stands right of the right one
+    bad = json.loads(json.dumps(man))
+    for view in bad["views"]:
+        view["eyes"]["left"], view["eyes"]["right"] = view["eyes"]["right"], view["eyes"]["left"]
+    (swapped / "evaluation.json").write_text(json.dumps(bad))
+    _one_line(capsys, ["score", "--images", str(swapped)], "views[0].eyes", "swapped")
