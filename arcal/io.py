@@ -39,6 +39,22 @@ OUTPUT_MARKER = ".arcal-output"
 #: ``.NAME.old-PID`` (an old folder set aside for a moment)
 _LEFTOVER = re.compile(r"\.(.+)\.(partial|old)-(\d+)")
 
+#: an output name longer than this is carried by its hash in the names beside it (the lock, the
+#: temporary): ``.NAME.partial-PID`` must itself fit the file system's 255 bytes
+_AUX_NAME_MAX = 200
+#: long output names whose temporaries this process is building, by the short name they carry
+_LONG_NAMES: dict[str, str] = {}
+
+
+def aux_name(name: str) -> str:
+    """What the lock and the temporaries beside output ``name`` carry in place of it: ``name`` itself,
+    or ``~`` and a hash of it for a name too long to be extended by ``.NAME.partial-PID``."""
+    if len(os.fsencode(name)) <= _AUX_NAME_MAX:
+        return name
+    import hashlib
+
+    return "~" + hashlib.sha256(os.fsencode(name)).hexdigest()[:24]
+
 # -- input ------------------------------------------------------------------------------------------
 
 
@@ -267,7 +283,7 @@ def _lock(p: Path, flag: str | None):
     """The exclusive lock of output ``p`` (``.NAME.lock`` beside it), taken without waiting."""
     from filelock import FileLock, Timeout
 
-    lock = FileLock(p.with_name(f".{p.name}.lock"), timeout=0)
+    lock = FileLock(p.with_name(f".{aux_name(p.name)}.lock"), timeout=0)
     try:
         lock.acquire()
     except Timeout:
@@ -310,7 +326,13 @@ def _clean_leftovers(target: Path) -> None:
         return
     for name, left in sorted(found.items()):
         out, lock = target.parent / name, None
-        if name != target.name:
+        if name == aux_name(target.name):
+            out = target
+        elif name.startswith("~"):
+            # another long-named output's: its name is not known here, so an old copy it set aside
+            # cannot be put back; partials are removed once its lock is free, olds are left
+            left = [(kind, q) for kind, q in left if kind == "partial"]
+        if out != target:
             try:
                 lock = _lock(out, None)
             except (InputError, OSError):
@@ -341,7 +363,10 @@ def _locked(p: Path, check, flag: str):
     """Output ``p``'s lock held while the block runs, what killed runs left removed and ``check()``
     passed again under it; yields the temporary's name, removed at the end unless renamed into place."""
     lock = _lock(p, flag)
-    tmp = p.with_name(f".{p.name}.partial-{os.getpid()}")
+    short = aux_name(p.name)
+    tmp = p.with_name(f".{short}.partial-{os.getpid()}")
+    if short != p.name:
+        _LONG_NAMES[short] = p.name
     try:
         _clean_leftovers(p)
         check()
@@ -349,6 +374,7 @@ def _locked(p: Path, check, flag: str):
     finally:
         _remove(tmp)
         _unlock(lock)
+        _LONG_NAMES.pop(short, None)
 
 
 def _cannot_write(p: Path, flag: str, exc: OSError) -> InputError:
@@ -408,7 +434,7 @@ def atomic_output_dir(path, *, force: bool = False, flag: str = "--out"):
             if _lstat(p) is None:
                 os.rename(tmp, p)
             else:
-                old = p.with_name(f".{p.name}.old-{os.getpid()}")
+                old = p.with_name(f".{aux_name(p.name)}.old-{os.getpid()}")
                 os.rename(p, old)
                 try:
                     os.rename(tmp, p)
@@ -430,7 +456,8 @@ def final_path(path) -> Path:
     are renamed into place: paths recorded inside outputs name the final location, never a temporary
     one. ``path`` itself where none is on its way."""
     parts = Path(os.path.abspath(path)).parts
-    final = [m[1] if (m := _LEFTOVER.fullmatch(c)) and m[2] == "partial" else c for c in parts]
+    final = [_LONG_NAMES.get(m[1], m[1]) if (m := _LEFTOVER.fullmatch(c)) and m[2] == "partial" else c
+             for c in parts]
     return Path(*final) if final != list(parts) else Path(path)
 
 
@@ -440,7 +467,7 @@ def current_path(path) -> Path:
     parts = Path(os.path.abspath(path)).parts
     cur, moved = Path(parts[0]), False
     for c in parts[1:]:
-        building = cur / f".{c}.partial-{os.getpid()}"
+        building = cur / f".{aux_name(c)}.partial-{os.getpid()}"
         cur, moved = (building, True) if building.is_dir() else (cur / c, moved)
     return cur if moved else Path(path)
 

@@ -181,3 +181,25 @@ def test_a_mistyped_flag_and_an_unquoted_glob_get_a_hint(tmp_path, capsys, monke
     err = _one_bad(["calibrate", "camera", "--images", "a.jpg", "b.jpg", "c.jpg", "--board", "b.toml", "--out", "m"],
                    capsys, tmp_path, names=["unrecognized"])
     assert "quote it" in err
+
+
+def test_an_output_name_of_250_characters_is_written(tmp_path, monkeypatch):
+    """Linux allows 255 bytes a name; arcal's own lock and temporary beside a 250-character output
+    (``.NAME.partial-PID`` would be 264) carry a hash of the name instead, and paths recorded while
+    the folder is built name its final place."""
+    from arcal.io import atomic_output_dir, atomic_write_text, final_path
+
+    monkeypatch.chdir(tmp_path)
+    name = "o" * 250
+    with atomic_output_dir(name) as tmp:
+        assert len(tmp.name) < 255
+        inner = tmp / "a.json"
+        inner.write_text("{}")
+        assert final_path(inner) == (tmp_path / name / "a.json")
+    assert (tmp_path / name / "a.json").read_text() == "{}"
+    with atomic_output_dir(name, force=True) as tmp:  # replacing it sets the old one aside, also by hash
+        (tmp / "b.json").write_text("{}")
+    assert sorted(p.name for p in (tmp_path / name).iterdir() if not p.name.startswith(".")) == ["b.json"]
+    atomic_write_text("f" * 250, "text")
+    assert (tmp_path / ("f" * 250)).read_text() == "text"
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted([name, "f" * 250])

@@ -607,12 +607,16 @@ def _sweep_lock(folder: Path):
     from filelock import FileLock, Timeout
 
     folder.parent.mkdir(parents=True, exist_ok=True)
-    lock = FileLock(folder.parent / f".{folder.name}.lock", timeout=0)
+    from arcal.io import aux_name
+
+    lock = FileLock(folder.parent / f".{aux_name(folder.name)}.lock", timeout=0)
     try:
         lock.acquire()
     except Timeout:
         raise InputError("a sweep is running in this folder (its lock is held): wait for it to finish, or choose "
                          "another --out", source=str(folder), field="--out") from None
+    except OSError as exc:
+        raise InputError(f"cannot write: {exc.strerror}", source=str(folder), field="--out") from None
     return lock
 
 
