@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import re
 import time
 import warnings
@@ -136,7 +137,7 @@ def _dir_sha256(p: Path) -> str:
     h = hashlib.sha256()
     for f in sorted(x for x in p.rglob("*") if x.is_file() and not x.is_symlink()
                     and x.name not in ("truth.json", OUTPUT_MARKER) and not _is_calibration_output(x)):
-        h.update(str(f.relative_to(p)).encode())
+        h.update(os.fsencode(f.relative_to(p)))  # the name's own bytes (a non-UTF-8 name hashes too)
         h.update(_sha256(f).encode())
     return h.hexdigest()
 

@@ -177,6 +177,13 @@ def load_for_export(path, *, resolution=None) -> dict:
         P = np.asarray(rows_, float)
         if P.shape != (3, 4) or not np.all(np.isfinite(P)):
             raise InputError("must be a finite 3x4 matrix", source=src, field=f"eyes.{e}.P")
+        big = float(np.abs(P).max())
+        if big == 0.0:
+            raise InputError("is all zeros: not a projection", source=src, field=f"eyes.{e}.P")
+        if not 1e-8 <= big <= 1e8:
+            # P means the same at any scale; one far from 1 is brought back by a power of two (exact),
+            # before the products of its entries under- or overflow
+            P = np.ldexp(P, -math.frexp(big)[1])
         if display is not None:
             W, H = display.screen(e).width_px, display.screen(e).height_px
         elif resolution is not None:

@@ -71,6 +71,25 @@ def _mib(n: int) -> str:
     return f"{n // (1024 * 1024)} MiB" if n >= 1024 * 1024 else f"{n} bytes"
 
 
+def _file_inside(folder: Path, field: str | None) -> str:
+    """A hint for a folder given where a file is expected: the file in it that the flag names
+    (``--calibration`` -> ``calibration.json``; any ``.cameramodel`` for ``--camera``)."""
+    if not field or not field.startswith("--"):
+        return ""
+    try:
+        found = sorted(folder.glob(f"{field[2:]}.*"))
+        if field == "--camera":
+            found += sorted(f for f in folder.glob("*.cameramodel") if f not in found)
+    except OSError:
+        return ""
+    found = [f for f in found if f.is_file()]
+    if len(found) == 1:
+        return f"; did you mean {found[0]}?"
+    if found:
+        return f"; it holds {', '.join(f.name for f in found[:4])}: name one"
+    return ""
+
+
 def require_input_file(path, *, field: str | None = None, max_bytes: int = MAX_INPUT_BYTES) -> Path:
     """``path`` as a :class:`Path` if it names an existing regular file (symlinks followed) of at most
     ``max_bytes``; else :class:`InputError`. Devices and FIFOs are refused without opening them."""
@@ -87,7 +106,7 @@ def require_input_file(path, *, field: str | None = None, max_bytes: int = MAX_I
     except OSError as exc:
         raise InputError(f"cannot read: {exc.strerror}", source=str(p), field=field) from None
     if stat.S_ISDIR(st.st_mode):
-        raise InputError("is a folder, expected a file", source=str(p), field=field)
+        raise InputError("is a folder, expected a file" + _file_inside(p, field), source=str(p), field=field)
     if not stat.S_ISREG(st.st_mode):
         raise InputError(f"is {_kind(st.st_mode)}, not a regular file", source=str(p), field=field)
     if st.st_size > max_bytes:
@@ -189,6 +208,9 @@ def _out_path(path, flag: str) -> Path:
     if norm in (".", "..", os.sep) or os.path.basename(norm) in ("", ".", ".."):
         raise InputError(f"{s!r} is not a name arcal can write to (name a new file or folder)", source=s, field=flag)
     p = Path(s)
+    if len(os.fsencode(p.name)) > 255:
+        raise InputError(f"a name of {len(os.fsencode(p.name))} bytes; a file system takes at most 255", source=s,
+                         field=flag)
     try:
         real = Path(os.path.realpath(p.parent)) / p.name
         cwd = Path.cwd().resolve()
@@ -404,7 +426,8 @@ def atomic_write_bytes(path, data: bytes, *, force: bool = False, flag: str = "-
 
 
 def atomic_write_text(path, text: str, **kw) -> Path:
-    return atomic_write_bytes(path, text.encode("utf-8"), **kw)
+    # a path's undecodable bytes (a non-UTF-8 folder name, decoded by Python as surrogates) written back as they were
+    return atomic_write_bytes(path, text.encode("utf-8", "surrogateescape"), **kw)
 
 
 def atomic_write_json(path, obj, **kw) -> Path:

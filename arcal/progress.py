@@ -34,6 +34,7 @@ def progress(msg: str, *, quiet: bool = False) -> None:
     mode = _mode()
     if quiet or not msg or mode == "off":
         return
+    msg = msg.encode("utf-8", "surrogateescape").decode("utf-8", "replace")  # a non-UTF-8 path's bytes
     if sys.stderr.isatty() and mode == "auto":
         print(f"\r{msg}\033[K", end="", file=sys.stderr, flush=True)
         return

@@ -39,7 +39,10 @@ def _split(text: str, what: str, units: dict, *, name: str, example_unit: str | 
         raise _unit_error(name, f"cannot read {text!r} as a {what} (e.g. 1.5{eg})")
     value, unit = float(m.group(1)), m.group(2)
     if not unit:
-        raise _unit_error(name, f"{text!r} has no unit; write it with one of {', '.join(units)} (e.g. {str(text).strip()}{eg})")
+        t = str(text).strip()
+        shown = [u for u in units if units[u] is not None]  # (diopters, "D", are not a length's unit)
+        eg = ", ".join(t + u for u in shown[:-1]) + f" or {t}{shown[-1]}" if len(shown) > 1 else t + shown[0]
+        raise _unit_error(name, f"{text!r} has no unit; write it with one of {', '.join(units)} ({eg})")
     if unit not in units:
         raise _unit_error(name, f"unknown unit {unit!r} in {text!r}; expected a {what} in {', '.join(units)}")
     if not math.isfinite(value):
@@ -65,7 +68,7 @@ def split_quantities(text: str, *, name: str = "values") -> list[str]:
 
 def parse_lengths_m(text: str, *, name: str = "lengths", example_unit: str = "m") -> list[float]:
     """``0.5,1,2m`` (one unit at the end for all) or ``50cm,1m`` -> metres; at least one value."""
-    parts = _components(text, None, name)
+    parts = _components(text, None, name, (example_unit, *(u for u in _LENGTH if u != example_unit)))
     if not parts or any(p == "" for p in parts):
         raise _unit_error(name, f"{text!r} has an empty entry; write e.g. 0.5,1,2{example_unit}")
     return [parse_length_m(p, name=name, example_unit=example_unit) for p in parts]
@@ -94,7 +97,7 @@ def parse_angle_rad(text: str, *, name: str = "angle") -> float:
     return value * _ANGLE[unit]
 
 
-def _components(text: str, n: int | None, name: str) -> list[str]:
+def _components(text: str, n: int | None, name: str, units: tuple = ()) -> list[str]:
     parts = [p.strip() for p in str(text).split(",")]
     if n is not None and len(parts) != n:
         raise _unit_error(name, f"expected {n} comma-separated values, got {len(parts)} in {text!r}")
@@ -103,17 +106,23 @@ def _components(text: str, n: int | None, name: str) -> list[str]:
     if m and m.group(2):
         unit = m.group(2)
         parts = [p if (_QTY.match(p) and _QTY.match(p).group(2)) else p + unit for p in parts]
+    elif len(parts) > 1 and all(_QTY.match(p) for p in parts) and units:
+        # a list of bare numbers: the hint is for the whole list (one unit at the end is for all)
+        t = ",".join(parts)
+        raise _unit_error(name, f"{text!r} has no unit; write one at the end for all of them: "
+                                f"{t}{units[0]} (or {', '.join(units[1:])})" if len(units) > 1 else
+                          f"{text!r} has no unit; write one at the end for all of them: {t}{units[0]}")
     return parts
 
 
 def parse_vector_m(text: str, *, name: str = "point") -> tuple[float, float, float]:
     """``X,Y,Z<unit>`` (one unit for all) or ``Xmm,Ycm,Zm`` -> metres, headset frame."""
-    return tuple(parse_length_m(p, name=name) for p in _components(text, 3, name))
+    return tuple(parse_length_m(p, name=name) for p in _components(text, 3, name, ("m", "mm", "cm")))
 
 
 def parse_angles_rad(text: str, *, name: str = "angles", n: int = 2) -> tuple[float, ...]:
     """``A,B<unit>`` (one unit for all) or ``Adeg,Barcmin`` -> ``n`` angles in radians."""
-    return tuple(parse_angle_rad(p, name=name) for p in _components(text, n, name))
+    return tuple(parse_angle_rad(p, name=name) for p in _components(text, n, name, tuple(_ANGLE)))
 
 
 _TIME = {"ms": 1e-3, "s": 1.0}

@@ -626,7 +626,7 @@ def calibration_png(cal: CameraCalibration, *, title: str = "") -> bytes:
 
     W, H = (int(x) for x in cal.model.imagersize())
     ncol = 4 if cal.cross_validation and "grid_px" in cal.cross_validation else 3
-    fig, axes = plt.subplots(1, ncol, figsize=(5.0 * ncol, 4.2))
+    fig, axes = plt.subplots(1, ncol, figsize=(5.0 * ncol, 4.2), layout="constrained")  # room for colour bars
     ax = axes[0]
     obs, res, inl = cal.observations, cal.residuals_px, cal.inliers
     q = obs[..., :2][inl]

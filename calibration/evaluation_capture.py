@@ -44,6 +44,8 @@ __all__ = ["EyeShot", "EvaluationView", "EvaluationCapture", "load_evaluation_ca
            "MANIFEST", "TYPE_TAG", "VERSION"]
 
 MANIFEST = "evaluation.json"
+#: views one capture may list: every rendering mode at up to 40 depths (each view is 4 photos)
+MAX_VIEWS = 256
 TYPE_TAG = "evaluation-capture"
 VERSION = 1
 
@@ -127,6 +129,9 @@ def load_evaluation_capture(folder) -> EvaluationCapture:
     views = m.get("views")
     if not isinstance(views, list) or not views:
         raise InputError("must be a non-empty list", source=src, field="views")
+    if len(views) > MAX_VIEWS:
+        raise InputError(f"lists {len(views)} views; an evaluation holds one per mode and depth, at most {MAX_VIEWS} "
+                         "(split the set into several captures)", source=src, field="views")
     out = []
     for i, v in enumerate(views):
         f = f"views[{i}]"

@@ -406,25 +406,38 @@ def test_a_bug_in_a_subprocess_exits_1_with_its_traceback(work):
 
 
 def test_warnings_go_into_the_json_or_the_error_line(work, monkeypatch, capsys):
+    """arcal's own warnings (about the input or the result): into the JSON's warnings, onto the error
+    line, else an ``arcal: warning:`` line. A library's (numpy's floating-point RuntimeWarning) is a
+    note about a computation, not an arcal warning: ``arcal: note:`` with where it was raised, under
+    ``library_notes`` in the JSON, and left off an error line (the error says what went wrong)."""
     import warnings
 
     import arcal.cli.predict as predict
     from arcal.cli.common import emit
-    from arcal.errors import InputError
+    from arcal.errors import ArcalWarning, InputError
 
     def noisy(args):
         warnings.warn("Mean of empty slice", RuntimeWarning)
+        warnings.warn(ArcalWarning("the camera model changed since this file was made"))
         return emit({"x_m": 1.0}, args, "x 1 m")
 
     def failing(args):
         warnings.warn("Mean of empty slice", RuntimeWarning)
+        warnings.warn(ArcalWarning("the camera model changed"))
         raise InputError("bad", source="f.csv", field="u_px")
 
     monkeypatch.setattr(predict, "cmd_eyes", noisy)
     rc, out, err = _run(["predict", "eyes", "--fixation=0,0,-1m", "--json"], capsys)
-    assert rc == 0 and err == "" and json.loads(out)["warnings"] == ["RuntimeWarning: Mean of empty slice"]
+    j = json.loads(out)
+    assert rc == 0 and err == "" and j["warnings"] == ["the camera model changed since this file was made"]
+    assert len(j["library_notes"]) == 1 and j["library_notes"][0].startswith("RuntimeWarning at ")
+    assert j["library_notes"][0].endswith(": Mean of empty slice")
     rc, out, err = _run(["predict", "eyes", "--fixation=0,0,-1m"], capsys)
-    assert rc == 0 and out == "x 1 m\n" and err == "arcal: warning: RuntimeWarning: Mean of empty slice\n"
+    lines = err.splitlines()
+    assert rc == 0 and out == "x 1 m\n" and len(lines) == 2
+    assert lines[0].startswith("arcal: note: RuntimeWarning at ") and lines[0].endswith("Mean of empty slice")
+    assert lines[1] == "arcal: warning: the camera model changed since this file was made"
     monkeypatch.setattr(predict, "cmd_eyes", failing)
     rc, out, err = _run(["predict", "eyes", "--fixation=0,0,-1m"], capsys)
-    assert rc == 2 and _one_line(err) and "f.csv: u_px: bad" in err and "Mean of empty slice" in err
+    assert rc == 2 and _one_line(err) and "f.csv: u_px: bad" in err and "the camera model changed" in err
+    assert "Mean of empty slice" not in err

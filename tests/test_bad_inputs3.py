@@ -203,3 +203,103 @@ def test_an_output_name_of_250_characters_is_written(tmp_path, monkeypatch):
     atomic_write_text("f" * 250, "text")
     assert (tmp_path / ("f" * 250)).read_text() == "text"
     assert sorted(p.name for p in tmp_path.iterdir()) == sorted([name, "f" * 250])
+
+
+@pytest.mark.slow
+def test_a_report_into_a_folder_whose_name_is_not_utf8(station_capture, station_calibrated, tmp_path, monkeypatch,
+                                                       capsys):
+    """A folder name's undecodable bytes (Python decodes them as surrogates) reach the report's text:
+    report.html shows them as '?', the JSON escapes them, and nothing is a traceback."""
+    import json
+    import os
+
+    monkeypatch.chdir(tmp_path)
+    cal = tmp_path / "cal.json"
+    assert main(["calibrate", "spaam", str(station_capture), "--display", str(station_calibrated / "display.json"),
+                 "--out", str(cal)]) == 0
+    os.mkdir(os.fsencode(tmp_path) + b"/bad\xff")
+    out = os.fsdecode(b"bad\xff/rep")
+    capsys.readouterr()
+    args = ["score", "--calibration", str(cal), "--analytic-only", "--depths", "0.5,1m", "--out", out]
+    monkeypatch.setattr("sys.argv", ["arcal", *args])  # the provenance's command line names the folder
+    assert main(args) == 0
+    assert "wrote" in capsys.readouterr().out
+    page = (tmp_path / out / "report.html").read_bytes().decode("utf-8")  # valid UTF-8
+    assert "bad?/rep" in page  # the command line in its provenance
+    assert json.loads((tmp_path / out / "report.json").read_text(errors="surrogateescape"))["results"]
+
+
+def test_an_exported_p_at_any_scale_exports_the_same(station_capture, station_calibrated, tmp_path, capsys,
+                                                     monkeypatch):
+    """P means the same at any scale: times 1e-300 or 1e300 (whose products under- or overflow) it
+    gives the pose and field of view the file as written gives."""
+    import json
+
+    monkeypatch.chdir(tmp_path)
+    assert main(["calibrate", "spaam", str(station_capture), "--display", str(station_calibrated / "display.json"),
+                 "--out", "good.json"]) == 0
+    capsys.readouterr()
+    assert main(["export", "openxr", "good.json", "--json"]) == 0
+    base = json.loads(capsys.readouterr().out)["eyes"]["left"]
+    for f in (1e-300, 1e300):
+        d = json.loads((tmp_path / "good.json").read_text())
+        d["eyes"]["left"]["P"] = [[v * f for v in r] for r in d["eyes"]["left"]["P"]]
+        (tmp_path / "scaled.json").write_text(json.dumps(d))
+        assert main(["export", "openxr", "scaled.json", "--json"]) == 0, capsys.readouterr().err
+        got = json.loads(capsys.readouterr().out)["eyes"]["left"]
+        # a power-of-two rescale is exact; the decomposition's rounding of a rescaled input: ~1e-15
+        assert got["pose"]["position_m"] == pytest.approx(base["pose"]["position_m"], abs=1e-12)
+        for k, v in base["fov"].items():
+            assert got["fov"][k] == pytest.approx(v, abs=1e-12), k
+
+
+@pytest.mark.parametrize("args, needles", [
+    (["predict", "disparity", "--display-distance", "70", "--fixation", "0,0,-0.5m", "--render", "conventional"],
+     ["--display-distance", "70mm, 70cm or 70m"]),
+    (["predict", "eyes", "--fixation=0,0,-0.5"], ["--fixation", "'0,0,-0.5' has no unit", "0,0,-0.5m"]),
+])
+def test_a_bare_number_gets_a_hint_that_does_not_guess(args, needles, tmp_path, capsys, monkeypatch):
+    """'70' for a distance is shown with every unit (70 m was once the one suggestion), and a list of
+    bare numbers is hinted as a whole (not its first number: '0mm')."""
+    monkeypatch.chdir(tmp_path)
+    import re
+
+    err = _one_bad(args, capsys, tmp_path, names=needles)
+    assert not re.search(r"[ (]0mm", err), err
+
+
+def test_a_folder_given_for_a_file_names_the_file_inside(tmp_path, capsys, monkeypatch):
+    (tmp_path / "run").mkdir()
+    (tmp_path / "run" / "calibration.json").write_text("{}")
+    monkeypatch.chdir(tmp_path)
+    _one_bad(["predict", "alignment", "--calibration", "run"], capsys, tmp_path,
+             names=["--calibration", "is a folder", "did you mean run/calibration.json"])
+
+
+def test_an_evaluation_listing_thousands_of_views_is_refused_at_once(tmp_path, capsys, monkeypatch):
+    """3000 photos (750 views) would run for minutes: refused on reading the manifest."""
+    import json
+
+    shot = {"camera": "c.cameramodel", "display_off": "off.png", "display_on": "on.png"}
+    view = {"mode": "conventional", "depth_m": 0.5, "fixation_m": [0, 0, -0.5],
+            "T_head_target": [[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, -0.5], [0, 0, 0, 1]],
+            "eyes": {"left": shot, "right": shot}}
+    (tmp_path / "ev").mkdir()
+    (tmp_path / "ev" / "evaluation.json").write_text(json.dumps(
+        {"arcal": "evaluation-capture", "version": 1, "target": {"kind": "card", "height_m": 0.08},
+         "views": [view] * 750}))
+    monkeypatch.chdir(tmp_path)
+    _one_bad(["score", "--images", "ev", "--out", "rep"], capsys, tmp_path,
+             names=["evaluation.json", "views", "750 views"])
+
+
+def test_a_too_long_output_name_is_refused_before_any_work(tmp_path, capsys, monkeypatch):
+    """A --png of 256 bytes is refused before the camera is calibrated (its model was once written
+    and the figure then failed)."""
+    from tests.test_camera_photos import SAMPLES
+
+    (tmp_path / "board.toml").write_text('kind = "chessboard"\ncorners = [9, 6]\nsquare = "25mm"\n')
+    monkeypatch.chdir(tmp_path)
+    _one_bad(["calibrate", "camera", "--images", str(SAMPLES / "left0*.jpg"), "--board", "board.toml",
+              "--out", "cam.cameramodel", "--png", "p" * 252 + ".png"], capsys, tmp_path,
+             names=["--png", "256 bytes", "at most 255"])

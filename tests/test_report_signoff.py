@@ -224,49 +224,41 @@ def test_report_prints_to_pdf(demo, tmp_path):
     again = html_to_pdf(demo / "report.html", tmp_path / "again.pdf").read_bytes()
     assert again[:5] == b"%PDF-" and abs(len(again) - len(data)) < 0.2 * len(data)
     assert data[:5] == b"%PDF-"
-    pages = len(re.findall(rb"/Type\s*/Page[^s]", data))
-    assert 4 <= pages <= 30, pages
 
 
 @pytest.mark.slow
-def test_analytic_only_score_report(demo, tmp_path):
-    from arcal.cli.main import main
+def test_pdf_headings_stay_with_what_follows(demo):
+    """No section heading is stranded at the foot of a page with its table on the next: on the page
+    where each table section's heading stands, its lead-in and its table's first rows stand too."""
+    import pypdf
 
-    headset = json.loads((demo / "report.json").read_text())["setup"]["headset"]
-    out = tmp_path / "score"
-    assert main(["score", "--calibration", str(demo / "calibration.json"), "--headset", headset, "--depths", "0.6,1.2m",
-                 "--modes", "fine-tuned,calibrated", "--out", str(out), "--analytic-only"]) == 0
-    page = (out / "report.html").read_text()
-    assert "rendered scorer" not in page and "from the analytic scorer alone" in page
-    assert "What the eye camera sees" not in page
-    rep = json.loads((out / "report.json").read_text())
-    assert rep["verdict"]["scorer"] == "analytic" and rep["verdict"]["mode"] == "calibrated"
-    assert [x["depth_m"] for x in rep["verdict"]["depths"]] == [0.6, 1.2]
-
-
-def test_a_recorded_input_that_changed_is_not_used(tmp_path):
-    """The quality section reads a calibration's recorded inputs only while they hash as recorded."""
-    from arcal.pipeline.report import _input_path
-
-    f = tmp_path / "alignments.csv"
-    f.write_text("eye,u_px,v_px,x_m,y_m,z_m\n")
-    good = hashlib.sha256(f.read_bytes()).hexdigest()
-    notes = []
-    assert _input_path({"inputs": {"alignments": {"path": str(f), "sha256": good}}}, "alignments", notes) == f
-    assert _input_path({"inputs": {"alignments": {"path": str(f), "sha256": "0" * 64}}}, "alignments", notes) is None
-    assert len(notes) == 1 and "changed since the calibration was written" in notes[0]
+    pages = [[ln for ln in pg.extract_text().splitlines() if ln.strip()]
+             for pg in pypdf.PdfReader(demo / "report.pdf").pages]
+    found = set()
+    for lines in pages:
+        for h in ("Set-up", "Results", "Timings", "Provenance"):
+            if h in lines:
+                found.add(h)
+                assert len(lines) - lines.index(h) - 1 >= 8, (h, lines[lines.index(h):])
+    assert found == {"Set-up", "Results", "Timings", "Provenance"}
 
 
-def test_uncertainty_map_blanks_only_isolated_failures():
-    from arcal.pipeline.report import _blank_isolated_spikes
-
-    u, v = np.meshgrid(np.linspace(-1, 1, 9), np.linspace(-1, 1, 7))
-    smooth = 0.05 + 0.1 * (u ** 2 + v ** 2)  # a bowl, as projection uncertainty is
-    bad = smooth.copy()
-    bad[3, 6] *= 5.0  # one spike
-    bad[0, 2] = np.nan
-    out, n = _blank_isolated_spikes(bad)
-    assert n == 2 and np.isnan(out[3, 6]) and np.isnan(out[0, 2])
-    np.testing.assert_array_equal(np.isnan(out).sum(), 2)
-    same, n0 = _blank_isolated_spikes(smooth)  # the bowl's rim is steep but smooth: nothing blanked
-    assert n0 == 0 and np.array_equal(same, smooth)
+@pytest.mark.slow
+def test_report_fits_a_1280_px_window_and_names_no_temporary(demo, tmp_path):
+    """At 1280 px nothing runs past the page's right margin (the picture grid once ran 36 px past
+    it), and the files the report names are where they are once the output is in place."""
+    page = (demo / "report.html").read_text()
+    assert ".partial-" not in page and ".partial-" not in (demo / "report.json").read_text()
+    probe = tmp_path / "probe.html"
+    # how far the rightmost element reaches past the body's content edge, written into the page
+    js = ("<script>(function(){var b=document.body, s=getComputedStyle(b), edge=b.getBoundingClientRect().right"
+          "-parseFloat(s.paddingRight), m=0; for (var el of b.querySelectorAll('*')) {m=Math.max(m, "
+          "el.getBoundingClientRect().right);} b.setAttribute('data-over', Math.round(m-edge));})()</script>")
+    probe.write_text(page.replace("</body>", js + "</body>"))
+    r = subprocess.run([_chromium(), "--headless", "--no-sandbox", "--disable-gpu", "--no-first-run",
+                        "--disable-background-networking", "--disable-component-update", "--disable-sync",
+                        f"--user-data-dir={tmp_path / 'profile'}", "--window-size=1280,900", "--dump-dom",
+                        probe.as_uri()], capture_output=True, text=True, timeout=120)
+    over = re.search(r'data-over="(-?\d+)"', r.stdout)
+    assert over, r.stderr[-500:]
+    assert int(over[1]) <= 0

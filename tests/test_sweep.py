@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -213,7 +214,11 @@ def test_resume_after_a_kill_loses_no_finished_task(tmp_path, serial_table, came
 
     _assert_same_rows(serial_table, pq.read_table(out / "results.parquet"))
     assert [s["mode"] for s in res["summary"]][:2] == ["conventional", "conventional"]
-    assert (out / "report.html").read_text().count("<img") == 2
+    page = (out / "report.html").read_text()
+    assert page.count("<img") == 2
+    # tolerances in a datasheet's units, not SI JSON; yields as percentages under their own headers
+    assert "_rad" not in page and "screen rotation" in page and " °</td>" in page
+    assert "<th>tasks</th><th>units</th>" in page and re.search(r"<td>\d+ %</td>", page)
 
 
 @pytest.mark.slow

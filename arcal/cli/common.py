@@ -8,6 +8,7 @@ import json
 import math
 import sys
 import warnings
+from pathlib import Path
 from typing import TYPE_CHECKING
 
 from arcal import limits
@@ -20,7 +21,7 @@ if TYPE_CHECKING:  # imported where they are built: every command's flags come f
     from arcal.viewer import StereoViewer
 
 __all__ = ["add_eye_flags", "viewer_from_args", "emit", "flag_length", "flag_lengths", "flag_distance", "flag_point",
-           "format_table", "collecting_warnings", "take_warnings", "nc_from_flag", "alpha_from_flag",
+           "format_table", "collecting_warnings", "take_warnings", "printable", "nc_from_flag", "alpha_from_flag",
            "eye_model_from_flags"]
 
 
@@ -184,9 +185,22 @@ def collecting_warnings():
             _CAUGHT, _TAKEN = None, 0
 
 
-def take_warnings() -> list[str]:
-    """The warnings raised since the command started (and not yet taken), one line each, in order;
-    an :class:`~arcal.errors.ArcalWarning` as its text, any other with its category's name."""
+def _where(w) -> str:
+    """Where a library's warning was raised, as a path inside arcal's tree or the library's name."""
+    f = Path(w.filename)
+    parts = f.parts
+    for root in ("arcal", "calibration", "simulation", "rendering", "targets"):
+        if root in parts:
+            return f"{'/'.join(parts[parts.index(root):])}:{w.lineno}"
+    return f"{f.name}:{w.lineno}"
+
+
+def take_warnings(*, notes: bool = False) -> list[str]:
+    """The warnings raised since the command started (and not yet taken), one line each, in order:
+    arcal's own (:class:`~arcal.errors.ArcalWarning`, about the input or the result) as their text.
+    With ``notes``, the others too (a library's, e.g. numpy's floating-point RuntimeWarning: about a
+    computation inside arcal, not a verdict on the input), each ``note: CATEGORY at WHERE: text``;
+    without, those are dropped."""
     global _TAKEN
     if _CAUGHT is None:
         return []
@@ -195,21 +209,35 @@ def take_warnings() -> list[str]:
     out = []
     for w in new:
         text = " ".join(str(w.message).split())
-        line = text if issubclass(w.category, ArcalWarning) else f"{w.category.__name__}: {text}"
+        if issubclass(w.category, ArcalWarning):
+            line = text
+        elif notes:
+            line = f"note: {w.category.__name__} at {_where(w)}: {text}"
+        else:
+            continue
         if line not in out:
             out.append(line)
     return out
+
+
+def printable(text: str) -> str:
+    """``text`` as any terminal or pipe can take it: a path's undecodable bytes (a non-UTF-8 file
+    name, which Python decodes as surrogates) shown as U+FFFD."""
+    return text.encode("utf-8", "surrogateescape").decode("utf-8", "replace")
 
 
 def emit(result: dict, args, text: str) -> int:
     """Print ``result`` as JSON with ``--json`` (the warnings raised while the command ran added
     to its ``warnings``), else the human-readable ``text``."""
     if getattr(args, "json", False):
-        caught = take_warnings()
-        if caught:
-            result = {**result, "warnings": list(result.get("warnings") or []) + caught}
+        caught = take_warnings(notes=True)
+        own = [w for w in caught if not w.startswith("note: ")]
+        if own:
+            result = {**result, "warnings": list(result.get("warnings") or []) + own}
+        if len(own) < len(caught):
+            result = {**result, "library_notes": [w[len("note: "):] for w in caught if w.startswith("note: ")]}
         json.dump(to_jsonable(result), sys.stdout, indent=2, allow_nan=False)
         sys.stdout.write("\n")
     else:
-        print(text)
+        print(printable(text))
     return 0

@@ -92,6 +92,18 @@ def _pdf(args, *, check: bool = False):
     html_to_pdf(Path(args.out) / "report.html", Path(args.out) / "report.pdf")
 
 
+def _written(out) -> list[str]:
+    """What a command wrote into its output folder ``out`` (top level; folders with a slash), the
+    PDF included, for the closing line."""
+    from pathlib import Path
+
+    from arcal.io import OUTPUT_MARKER
+
+    d = Path(out)
+    return sorted(p.name + ("/" if p.is_dir() else "") for p in d.iterdir()
+                  if not p.name.startswith(".") and p.name != OUTPUT_MARKER)
+
+
 def _flag_value(parse, text, flag):
     """``parse(text, name=flag)`` (an :mod:`arcal.units` parser), its refusal an InputError naming ``flag``."""
     try:
@@ -150,8 +162,8 @@ def cmd_demo(args) -> int:
     text = (f"station: display distance {st['display_distance_m']:.4f} m (true {st['display_distance_true_m'][0]:.4f} / "
             f"{st['display_distance_true_m'][1]:.4f}), IPD {st['ipd_mm']:.2f} mm (true {st['ipd_true_mm']:.2f}), "
             f"SPAAM model {st['spaam_models']['left']}\n" + _print_results(report) + _verdicts_text(report) +
-            f"\n{report['summary']}\nwrote {args.out}/report.html, report.json, calibration.json in {dt:.1f} s")
-    return emit({"out": args.out, "seconds": dt, **report}, args, text)
+            f"\n{report['summary']}\nwrote {args.out}/: {', '.join(_written(args.out))} in {dt:.1f} s")
+    return emit({"out": args.out, "seconds": dt, "wrote": _written(args.out), **report}, args, text)
 
 
 def _field_table(report) -> str:
@@ -183,9 +195,10 @@ def cmd_score(args) -> int:
         report = run_score_photos(args.images, args.out, force=args.force)
         dt = time.perf_counter() - t0
         text = _print_results(report) + f"\nscored {len(report['results'])} views from {args.images} in {dt:.1f} s"
+        wrote = _written(args.out) if args.out else []
         if args.out:
-            text += f"; wrote {args.out}/report.json"
-        return emit({"out": args.out, "seconds": dt, **report}, args, text)
+            text += f"; wrote {args.out}/: {', '.join(wrote)}"
+        return emit({"out": args.out, "seconds": dt, "wrote": wrote, **report}, args, text)
     if not args.out:
         raise InputError("is required with --calibration (the report folder)", field="--out")
 
@@ -220,8 +233,8 @@ def cmd_score(args) -> int:
     _pdf(args)
     dt = time.perf_counter() - t0
     text = _print_results(report) + _field_table(report) + _verdicts_text(report)
-    text += f"\n{report['summary']}\nwrote {args.out}/report.html, report.json in {dt:.1f} s"
-    return emit({"out": args.out, "seconds": dt, **report}, args, text)
+    text += f"\n{report['summary']}\nwrote {args.out}/: {', '.join(_written(args.out))} in {dt:.1f} s"
+    return emit({"out": args.out, "seconds": dt, "wrote": _written(args.out), **report}, args, text)
 
 
 def _verdicts_text(report) -> str:

@@ -21,7 +21,7 @@ import re
 import signal
 import sys
 
-from arcal.cli.common import collecting_warnings, take_warnings
+from arcal.cli.common import collecting_warnings, printable, take_warnings
 from arcal.errors import ArcalError, Interrupted, forget_signals, note_signal, raise_if_signalled, received_signal
 
 __all__ = ["main", "console_main", "build_parser"]
@@ -289,7 +289,7 @@ def _error_line(msg: str) -> str:
     pending = take_warnings()
     if pending:
         msg += f" (warnings: {'; '.join(pending)})"
-    return f"arcal: error: {msg}"
+    return printable(f"arcal: error: {msg}")
 
 
 def main(argv=None) -> int:
@@ -323,8 +323,8 @@ def _run(argv, debug: bool) -> int:
         _set_signal_handlers(dict.fromkeys(_SIGNALS, _on_signal))  # again, after the native imports
         rc = int(args.func(args) or 0)
         raise_if_signalled()  # a signal whose raise a library swallowed: not a success
-        for w in take_warnings():
-            print(f"arcal: warning: {w}", file=sys.stderr)
+        for w in take_warnings(notes=True):
+            print(printable(f"arcal: {w}" if w.startswith("note: ") else f"arcal: warning: {w}"), file=sys.stderr)
         return rc
     except SystemExit as exc:  # --help, --version
         return exc.code if isinstance(exc.code, int) else 0

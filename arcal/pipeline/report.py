@@ -546,7 +546,7 @@ def write_report(folder: Path, ev: Evaluation, *, setup: dict, timings_s: dict, 
     write_report_json(folder, report)
     (folder / "report.html").write_text(
         render_html(to_jsonable(report), plots=plots, pictures=ev.pictures, quality=quality, zoom_arcmin=zoom),
-        encoding="utf-8")
+        encoding="utf-8", errors="replace")  # a path's undecodable bytes (a non-UTF-8 folder name) shown as ?
     return report
 
 

@@ -31,7 +31,8 @@ def jnd_distribution_png(table, modes, depths) -> bytes:
 
     d = table.to_pydict()
     mode, depth, jnd = np.array(d["mode"]), np.array(d["depth_m"]), np.array(d["jnd"], float)
-    fig, axes = plt.subplots(1, len(depths), figsize=(3.6 * len(depths), 3.0), squeeze=False, sharey=True)
+    fig, axes = plt.subplots(1, len(depths), figsize=(3.6 * len(depths) + 1.6, 3.2), squeeze=False, sharey=True,
+                             layout="constrained")
     for ax, z in zip(axes[0], depths):
         for m in modes:
             j = np.sort(jnd[(mode == m) & (depth == z) & np.isfinite(jnd)])
@@ -44,7 +45,9 @@ def jnd_distribution_png(table, modes, depths) -> bytes:
         ax.set_title(f"target at {z:g} m")
         ax.set_xlabel("disparity error (JND)")
     axes[0][0].set_ylabel("share of (unit, user) at or below")
-    axes[0][-1].legend(fontsize=7, loc="lower right")
+    handles, labels = axes[0][0].get_legend_handles_labels()
+    # beside the panels, not over them: the far depths' curves rise where a corner legend sits
+    fig.legend(handles, labels, fontsize=8, loc="outside right center", title="mode")
     return _png(fig)
 
 
@@ -60,13 +63,16 @@ def parameters_png(table) -> bytes:
 
     d = table.to_pydict()
     first = np.array([m == d["mode"][0] and z == d["depth_m"][0] for m, z in zip(d["mode"], d["depth_m"])])
-    fig, axes = plt.subplots(2, 4, figsize=(13, 5))
+    fig, axes = plt.subplots(2, 4, figsize=(13, 5.6), layout="constrained")
     for ax, (k, label) in zip(axes.ravel(), PARAMETERS):
         x = np.array(d[k], float)[first]
         x = x[np.isfinite(x)]
         ax.hist(x, bins=max(5, min(40, int(math.sqrt(max(x.size, 1))) * 2)), color="#4477aa")
+        ax.set_title(label.split(" (")[0], fontsize=9)
         ax.set_xlabel(label)
-    fig.tight_layout()
+        ax.set_ylabel("tasks")
+    fig.suptitle(f"drawn and measured parameters, one value per (unit, user) task ({int(first.sum())} tasks)",
+                 fontsize=10)
     return _png(fig)
 
 
@@ -90,6 +96,30 @@ def _ci(v, iv) -> str:
     return f"{_n(v)} [{_n(iv[0])}, {_n(iv[1])}]"
 
 
+def _pct(v) -> str:
+    return "–" if v is None or (isinstance(v, float) and not math.isfinite(v)) else f"{100 * v:.0f} %"
+
+
+#: each tolerance field as a person reads it: label, factor from SI, unit
+_TOLERANCE_TEXT = {"distance_scale_sd": ("virtual image distance", 100.0, "%"),
+                   "pitch_scale_sd": ("pixel pitch", 100.0, "%"),
+                   "separation_sd_m": ("screen separation", 1e3, "mm"),
+                   "offset_sd_m": ("screen offset", 1e3, "mm"),
+                   "rotation_sd_rad": ("screen rotation", 180 / math.pi, "°"),
+                   "ipd_setting_sd_m": ("IPD setting", 1e3, "mm"),
+                   "tracker_noise_rad": ("tracker noise", 180 * 60 / math.pi, "arcmin"),
+                   "optics_scale_sd": ("optics terms' scale", 100.0, "%")}
+
+
+def tolerance_html(tol) -> str:
+    """The unit tolerances the sweep drew from, 1 sd each, in the units a datasheet uses."""
+    cells = []
+    for k, v in tol.as_dict().items():
+        label, f, unit = _TOLERANCE_TEXT.get(k, (k, 1.0, ""))
+        cells.append(f"<tr><td>{_e(label)}</td><td>{_n(float(v) * f)} {_e(unit)}</td></tr>")
+    return "<table><tr><th>tolerance (1 sd)</th><th>value</th></tr>" + "".join(cells) + "</table>"
+
+
 def _img(png: bytes, alt: str) -> str:
     return f'<img alt="{_e(alt)}" src="data:image/png;base64,{base64.b64encode(png).decode()}">'
 
@@ -102,9 +132,12 @@ def render_sweep_html(result: dict, table, spec) -> str:
                    f"<td>{_n(r['mean_disparity_error_arcmin'])}</td></tr>" for r in s)
     modes, depths = list(spec.modes), list(spec.depths_m)
     by = {(r["mode"], r["depth_m"]): r for r in s}
-    yrows = "".join("<tr><td>" + _e(m) + "</td>" + "".join(
-        f"<td>{_n(None if by.get((m, z)) is None or by[(m, z)]['share_over_1jnd'] is None else 1 - by[(m, z)]['share_over_1jnd'])}"
-        f" / {_n(by.get((m, z), {}).get('yield_units'))}</td>" for z in depths) + "</tr>" for m in modes)
+    def _yield(m, z):
+        r = by.get((m, z)) or {}
+        share = None if r.get("share_over_1jnd") is None else 1 - r["share_over_1jnd"]
+        return f"<td>{_pct(share)}</td><td>{_pct(r.get('yield_units'))}</td>"
+
+    yrows = "".join("<tr><td>" + _e(m) + "</td>" + "".join(_yield(m, z) for z in depths) + "</tr>" for m in modes)
     sens = ""
     if result.get("sensitivity"):
         sens = ("<h2>Sensitivity: what removing each tolerance buys</h2><p>Share over 1 JND over all depths, "
@@ -120,13 +153,16 @@ td,th{{border:1px solid #bbb;padding:2px 6px;text-align:right}} td:first-child{{
 </head><body><h1>Sweep: {_e(spec.headset.name)}, {spec.n_units} units × {spec.n_users} users</h1>
 <p>Seed {spec.seed}; {'rendered' if spec.rendered else 'analytic'} scorer; engine {_e(result['engine'])};
 {result['n_tasks']} tasks in {result['seconds']['total']:.1f} s. Users from arcal/population.py (Dodgson 2004 IPD,
-Krajancich et al. 2020 nc), units from the profile's [tolerance]: {_e(json.dumps(to_jsonable(tol.as_dict())))}.
+Krajancich et al. 2020 nc), units from the profile's [tolerance] (below).
 Intervals: 95 % bootstrap over tasks (mean, p95), Wilson (share); tasks share users across units, so they
 are not fully independent.</p>
 <h2>Summary</h2><table><tr><th>mode</th><th>depth (m)</th><th>n</th><th>mean JND</th><th>p95 JND</th>
 <th>share over 1 JND</th><th>mean |disparity| (arcmin)</th></tr>{rows}</table>
-<h2>Yield</h2><p>Per mode and depth: share of (unit, user) at or under 1 JND / share of units whose users stay at or
-under 1 JND in at least 90 % of cases.</p><table><tr><th>mode</th>{''.join(f'<th>{z:g} m</th>' for z in depths)}</tr>{yrows}</table>
+<h2>Yield</h2><p>Per mode and depth: <b>tasks</b>, the share of (unit, user) at or under 1 JND; <b>units</b>, the share
+of units whose users stay at or under 1 JND in at least 90 % of cases.</p>
+<table><tr><th rowspan="2">mode</th>{''.join(f'<th colspan="2">{z:g} m</th>' for z in depths)}</tr>
+<tr>{'<th>tasks</th><th>units</th>' * len(depths)}</tr>{yrows}</table>
+<h2>Unit tolerances</h2>{tolerance_html(tol)}
 {sens}<h2>Distributions</h2>{_img(jnd_distribution_png(table, modes, depths), 'JND CDF per depth')}
 {_img(parameters_png(table), 'drawn parameters')}</body></html>
 """
@@ -135,4 +171,5 @@ under 1 JND in at least 90 % of cases.</p><table><tr><th>mode</th>{''.join(f'<th
 def write_sweep_outputs(folder: Path, result: dict, table, spec) -> None:
     atomic_write_text(folder / "summary.json", json.dumps(to_jsonable(result), indent=1, allow_nan=False) + "\n",
                       force=True)
-    atomic_write_bytes(folder / "report.html", render_sweep_html(result, table, spec).encode(), force=True)
+    atomic_write_bytes(folder / "report.html", render_sweep_html(result, table, spec).encode("utf-8", "replace"),
+                       force=True)

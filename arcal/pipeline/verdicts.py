@@ -53,6 +53,14 @@ def datasheet_profile(capture_manifest: dict | None, calibration_raw: dict):
     return None
 
 
+def _shown_path(p) -> str:
+    """A file the report names, where it will be once the output being built is in place (not the
+    temporary folder it lies in now)."""
+    from arcal.io import final_path
+
+    return str(final_path(p)) if p and Path(p).exists() else str(p)
+
+
 def _display_raw(calibration: dict, display_path) -> tuple[dict | None, str]:
     """display.json's content that the unit is judged by: ``display_path`` (``--display``), else the
     display file the calibration records (if it still exists), else the calibration's own screens
@@ -116,8 +124,8 @@ def _registration(cap, disp_raw, disp_src: str, tolerance_arcmin: float, seed: i
     pos_sd = max((float(r["camera_position_sd_m"]) for r in reg.targets), default=0.0)
     # the rig's position error as an angle at the nearest targets (0.3 m): an upper bound
     res = registration_verdict(meas, tolerance_arcmin=tolerance_arcmin, pose_sd_arcmin=pos_sd / 0.3 * RAD_TO_ARCMIN,
-                               display_source=disp_src)
-    res["photos"] = str(t_path.parent)
+                               display_source=_shown_path(disp_src))
+    res["photos"] = _shown_path(t_path.parent)
     return res
 
 
@@ -174,7 +182,7 @@ def score_verdicts(calibration: dict, calibration_path, *, capture=None, display
         unit["tolerance"] = {"verdict": "not judged", "out_of_tolerance": [], "reason": "no display measurement"}
     else:
         unit["tolerance"] = unit_tolerance_verdict(disp_raw, headset)
-        unit["tolerance"]["display"] = disp_src
+        unit["tolerance"]["display"] = _shown_path(disp_src)
     # registration: the station camera's photos of targets and of the display's dots (the capture's)
     own = _display_raw(calibration, None) if display_path is not None else (disp_raw, disp_src)
     unit["registration"] = _registration(cap, disp_raw, disp_src, tolerance_arcmin, seed, own=own)

@@ -435,11 +435,11 @@ figcaption { font-size: 12px; color: #555; max-width: 900px; }
 .verdictbox h2 { border: 0; margin-top: 0.5em; font-size: 24px; }
 .simcheck { background: #f6f7fb; border-left: 4px solid #7a7fbf; padding: 2px 12px 8px; }
 .note { color: #8a4b00; }
-.picgrid { display: grid; grid-template-columns: repeat(2, 570px); gap: 12px 28px; }
-.pic { width: 570px; } .pic img { display: block; width: 570px; height: auto; }
+.picgrid { display: grid; grid-template-columns: repeat(auto-fill, minmax(min(100%, 420px), 570px)); gap: 12px 24px; }
+.pic { width: 100%; } .pic img { display: block; width: 100%; height: auto; }
 .pichead { font-size: 13px; font-weight: 600; border-left: 6px solid #888; padding-left: 6px; margin-bottom: 3px; }
-.piccap { display: grid; grid-template-columns: repeat(4, 142.5px); font-size: 11px; color: #333; line-height: 1.25; }
-.nopic { font-size: 12px; color: #8a4b00; font-style: italic; width: 570px; height: 137px; border: 1px dashed #ccc; padding: 8px; }
+.piccap { display: grid; grid-template-columns: repeat(4, 25%); font-size: 11px; color: #333; line-height: 1.25; }
+.nopic { font-size: 12px; color: #8a4b00; font-style: italic; width: 100%; height: 137px; border: 1px dashed #ccc; padding: 8px; }
 code { font-size: 12px; }
 footer { margin-top: 2em; border-top: 2px solid #ddd; font-size: 13px; color: #444; }
 .signoff { margin-top: 2.2em; font-size: 14px; color: #222; }
@@ -449,7 +449,8 @@ nav { font-size: 13px; margin-bottom: 8px; } nav a { margin-right: 10px; }
   body { max-width: none; padding: 0; font-size: 11px; }
   .picgrid { grid-template-columns: repeat(2, 1fr); } .pic, .pic img { width: 100%; }
   .piccap { grid-template-columns: repeat(4, 25%); }
-  figure, table, .pic, .verdictbox { break-inside: avoid; } h2, h3 { break-after: avoid; }
+  figure, table, .pic { break-inside: avoid; }
+  h2, h3, h2 + p, h3 + p { break-after: avoid; }  /* a heading and its lead-in stay with what follows */
   nav { display: none; } details > summary { list-style: none; }
 }
 """

@@ -215,9 +215,15 @@ def unit_tolerance_verdict(display_raw: dict, headset) -> dict:
            "criterion": (f"each parameter within {PARAMETER_LIMIT_SD:g} tolerance sd of the datasheet (95 % interval), "
                          f"and the departures jointly within the {UNIT_LEVEL:.0%} range of units within tolerance "
                          f"(chi-square, {k} parameters)")}
-    if verdict == FAIL:
+    if verdict == FAIL and single_fail:
         res["redo"] = (f"out of tolerance on {', '.join(out)}: the unit departs from its datasheet beyond its "
                        "[tolerance] (a calibration would hide it); check the optics' mounting before calibrating")
+    elif verdict == FAIL:
+        zs = ", ".join(f"{n} ({abs(params[TOLERANCE_PARAMETERS.index(n)]['z']):.1f} sd)" for n in out)
+        res["redo"] = (f"jointly out of tolerance (chi-square {T:.1f} on {k} parameters, limit {thr:.1f}) though each "
+                       f"parameter is within its own limit: the largest departures are {zs}; the unit departs from "
+                       "its datasheet beyond its [tolerance] (a calibration would hide it); check the optics' mounting "
+                       "before calibrating")
     elif verdict == MARGINAL:
         names = [p["name"] for p in params if p["verdict"] == MARGINAL]
         res["redo"] = (f"{', '.join(names)}: the interval straddles the limit; more display views (eyebox positions) "
