@@ -78,8 +78,14 @@ def pose_fov_from_projection(P, width_px: int, height_px: int) -> dict:
     """Pose (headset frame), field of view and skew residual of one eye's 3x4 ``P`` (module docstring)."""
     K, R, C = decompose_projection_3x4(P, rows="down")  # OpenXR's field of view counts rows downwards
     if R[2, 2] > 0:
-        raise ValueError("P looks backwards (+z) with pixel rows counted downwards: its rows are counted upwards "
-                         "(flip them: v -> H - 1 - v) or its points lie behind the viewer")
+        # P up to sign: the sign that puts a point 1 m ahead of its centre (headset -z) in front; a 3x3
+        # part of negative determinant then is a mirror image (one pixel axis reversed)
+        P = np.asarray(P, float)
+        w = float(P[2] @ np.r_[C + np.array([0.0, 0.0, -1.0]), 1.0])
+        if np.sign(w) * np.linalg.det(P[:, :3]) < 0:
+            raise ValueError("P is mirrored: one of its pixel axes runs the other way (rows counted upwards, or "
+                             "columns right to left; flip it: v -> H - 1 - v or u -> W - 1 - u)")
+        raise ValueError("P looks backwards (+z): its points lie behind the viewer")
     R_head_view = R.T @ T_GL_CV
     fov, skew, residual = _fov_from_K(K, width_px, height_px)
     return {"pose": {"position_m": C.tolist(), "orientation_xyzw": _quat_xyzw(R_head_view)},

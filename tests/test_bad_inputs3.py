@@ -303,3 +303,23 @@ def test_a_too_long_output_name_is_refused_before_any_work(tmp_path, capsys, mon
     _one_bad(["calibrate", "camera", "--images", str(SAMPLES / "left0*.jpg"), "--board", "board.toml",
               "--out", "cam.cameramodel", "--png", "p" * 252 + ".png"], capsys, tmp_path,
              names=["--png", "256 bytes", "at most 255"])
+
+
+@pytest.mark.parametrize("row", [0, 1])
+def test_a_mirrored_p_is_called_mirrored(row, station_capture, station_calibrated, tmp_path, capsys, monkeypatch):
+    """One pixel axis of P reversed (columns or rows): a mirror image, said so (it was once read as
+    'rows counted upwards' whichever axis it was); P negated whole is the same projection."""
+    import json
+
+    monkeypatch.chdir(tmp_path)
+    assert main(["calibrate", "spaam", str(station_capture), "--display", str(station_calibrated / "display.json"),
+                 "--out", "good.json"]) == 0
+    d = json.loads((tmp_path / "good.json").read_text())
+    d["eyes"]["left"]["P"][row] = [-v for v in d["eyes"]["left"]["P"][row]]
+    (tmp_path / "bad.json").write_text(json.dumps(d))
+    capsys.readouterr()
+    _one_bad(["export", "openxr", "bad.json", "--out", "x.json"], capsys, tmp_path,
+             names=["bad.json", "eyes.left.P", "mirrored"])
+    d["eyes"]["left"]["P"] = [[-v for v in r] for r in json.loads((tmp_path / "good.json").read_text())["eyes"]["left"]["P"]]
+    (tmp_path / "neg.json").write_text(json.dumps(d))
+    assert main(["export", "openxr", "neg.json", "--out", "y.json"]) == 0

@@ -170,7 +170,7 @@ def test_rows_counted_upwards_is_refused(tmp_path, rig, capsys):
         eyes[e] = {"P": K @ np.c_[R, -R @ C], "rotation_center_m": C}
     cal = write_cal(tmp_path / "up.json", eyes, None)
     rc, _, err = run(["export", "openxr", str(cal), "--resolution", "1280x720"], capsys)
-    assert rc == 2 and "eyes.left.P" in err and "rows are counted upwards" in err
+    assert rc == 2 and "eyes.left.P" in err and "mirrored" in err and "rows counted upwards" in err
 
 
 def test_missing_P_names_file_and_field(tmp_path, rig, capsys):

@@ -181,7 +181,7 @@ def test_rows_up_projection_decomposes_consistently():
         np.testing.assert_allclose(Rs, R0, atol=1e-10)
         np.testing.assert_allclose(Cs, C0, atol=1e-10)
         np.testing.assert_allclose(Ks, decompose_projection_3x4(up, rows="up")[0], rtol=1e-10, atol=1e-9)
-        with pytest.raises(ValueError, match="rows are counted upwards"):
+        with pytest.raises(ValueError, match="mirrored: .*rows counted upwards"):
             pose_fov_from_projection(up, scr.width_px, scr.height_px)
 
 
