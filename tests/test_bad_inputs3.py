@@ -323,3 +323,11 @@ def test_a_mirrored_p_is_called_mirrored(row, station_capture, station_calibrate
     d["eyes"]["left"]["P"] = [[-v for v in r] for r in json.loads((tmp_path / "good.json").read_text())["eyes"]["left"]["P"]]
     (tmp_path / "neg.json").write_text(json.dumps(d))
     assert main(["export", "openxr", "neg.json", "--out", "y.json"]) == 0
+
+
+@pytest.mark.parametrize("squares", ["2x2", "10001x10001"])
+def test_a_chessboard_of_impossible_squares_is_said_in_squares(squares, tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    err = _one_bad(["station", "board", "--kind", "chessboard", "--squares", squares, "--out", "b.png"], capsys,
+                   tmp_path, names=["--squares", f"{squares.replace('x', ' x ')} squares", "4 to 1001 squares"])
+    assert "1 x 1" not in err and "10000 x 10000" not in err

@@ -702,6 +702,10 @@ def cmd_board(args) -> int:
     mm = lambda x: f"{x * 1e3:.6g}mm"  # noqa: E731
     if args.kind in ("charuco", "chessboard"):
         sx, sy = _pair(args.squares, "--squares", "10x7")
+        if args.kind == "chessboard" and not (4 <= min(sx, sy) and max(sx, sy) <= 1001):
+            # said in squares, as the user wrote them (the board file counts inner corners, one fewer)
+            raise InputError(f"{sx} x {sy} squares is not a usable chessboard (each from 4 to 1001 squares: 3 to "
+                             "1000 inner corners)", field="--squares")
         d = ({"kind": "charuco", "squares": [sx, sy], "square": mm(sq), "marker": mm(flag_length("--marker")(args.marker)),
               "dictionary": args.dictionary} if args.kind == "charuco" else
              {"kind": "chessboard", "corners": [sx - 1, sy - 1], "square": mm(sq)})
