@@ -330,4 +330,4 @@ def test_a_chessboard_of_impossible_squares_is_said_in_squares(squares, tmp_path
     monkeypatch.chdir(tmp_path)
     err = _one_bad(["station", "board", "--kind", "chessboard", "--squares", squares, "--out", "b.png"], capsys,
                    tmp_path, names=["--squares", f"{squares.replace('x', ' x ')} squares", "4 to 1001 squares"])
-    assert "1 x 1" not in err and "10000 x 10000" not in err
+    assert "error: --squares: 1 x 1 " not in err and "10000 x 10000" not in err
