@@ -459,6 +459,8 @@ class StationProfile:
     near_field_nonius_sd_rad: float = math.radians(0.5 / 60)
     near_field_vernier_sd_rad: float = math.radians(1.0 / 60)
     near_field_repeats: int = 2
+    near_field_nonius_repeats: int = 2
+    near_field_vernier_repeats: int = 2
 
     @property
     def K(self) -> np.ndarray:
@@ -637,7 +639,7 @@ def load_station(name_or_path: str = "default") -> StationProfile:
         raise InputError(f"{len(depths)} depths (expected 1 to 1000)", source=src, field="spaam.depths")
     limits.ALIGNMENT_DEPTH_M.check_all(depths, source=src, field="spaam.depths")
     nf = r.sub("near_field")
-    nf.check_keys({"depths", "nonius_sd", "vernier_sd", "repeats"})
+    nf.check_keys({"depths", "nonius_sd", "vernier_sd", "repeats", "nonius_repeats", "vernier_repeats"})
     nf_depths = tuple(float(x) for x in nf.get(
         "depths", lambda v: [parse_length_m(str(x), name="value") for x in _list(v)], [0.35, 0.7]))
     if not (1 <= len(nf_depths) <= 10 and all(0.2 <= x <= 1.5 for x in nf_depths)):
@@ -653,6 +655,11 @@ def load_station(name_or_path: str = "default") -> StationProfile:
     nf_repeats = nf.get("repeats", _positive_int, 2)
     if not (1 <= nf_repeats <= 20):
         raise InputError(f"{nf_repeats} (expected 1 to 20)", source=src, field="near_field.repeats")
+    nf_each = {}
+    for key in ("nonius_repeats", "vernier_repeats"):
+        nf_each[key] = nf.get(key, _positive_int, nf_repeats)
+        if not (1 <= nf_each[key] <= 40):
+            raise InputError(f"{nf_each[key]} (expected 1 to 40)", source=src, field=f"near_field.{key}")
     return StationProfile(
         name=str(r.t.get("name", p.stem)),
         camera_width_px=W,
@@ -682,5 +689,7 @@ def load_station(name_or_path: str = "default") -> StationProfile:
         near_field_nonius_sd_rad=nf_sd["nonius_sd"],
         near_field_vernier_sd_rad=nf_sd["vernier_sd"],
         near_field_repeats=int(nf_repeats),
+        near_field_nonius_repeats=int(nf_each["nonius_repeats"]),
+        near_field_vernier_repeats=int(nf_each["vernier_repeats"]),
         source=src,
     )

@@ -83,10 +83,22 @@ class NearFieldProcedure:
     nonius_sd_rad: float = math.radians(0.5 / 60)
     vernier_sd_rad: float = math.radians(1.0 / 60)
     repeats: int = 2
+    #: the nonius's and each vernier's own repeats per depth (None: ``repeats``): the nonius carries
+    #: the IPD and the eye points' depth, the disparity; the verniers each eye's lateral position
+    nonius_repeats: int | None = None
+    vernier_repeats: int | None = None
+
+    @property
+    def n_nonius(self) -> int:
+        return self.repeats if self.nonius_repeats is None else self.nonius_repeats
+
+    @property
+    def n_vernier(self) -> int:
+        return self.repeats if self.vernier_repeats is None else self.vernier_repeats
 
     @property
     def n_settings(self) -> int:
-        return len(self.depths_m) * self.repeats * 5  # per depth: 1 nonius + 2 eyes x 2 axes of vernier
+        return len(self.depths_m) * (self.n_nonius + 4 * self.n_vernier)  # per depth: 2 eyes x 2 axes of vernier
 
 
 def procedure_cost(proc: NearFieldProcedure) -> dict:
@@ -151,11 +163,15 @@ def simulate_settings(viewer, display, proc: NearFieldProcedure, rng) -> list[di
         q = [screens[i].seen_pixel(N[i], X) for i in range(2)]
         k_x = [_px_per_rad(screens[i], N[i], X, 0) for i in range(2)]
         k_y = [_px_per_rad(screens[i], N[i], X, 1) for i in range(2)]
-        for _rep in range(proc.repeats):
-            n = rng.normal(0.0, proc.nonius_sd_rad)  # the disparity the wearer leaves, split between the eyes
-            rows.append({"kind": "nonius", "eye": "both", "axis": "x", "depth_m": z, "x_m": X[0], "y_m": X[1],
-                         "z_m": X[2], "setting_px": q[0][0] - q[1][0] + 0.5 * n * (k_x[0] + k_x[1]),
-                         "sd_arcmin": proc.nonius_sd_rad * RAD_TO_ARCMIN})
+        # in turn, one nonius and one round of verniers a repeat, while both have repeats left
+        for rep in range(max(proc.n_nonius, proc.n_vernier)):
+            if rep < proc.n_nonius:
+                n = rng.normal(0.0, proc.nonius_sd_rad)  # the disparity the wearer leaves, split between the eyes
+                rows.append({"kind": "nonius", "eye": "both", "axis": "x", "depth_m": z, "x_m": X[0], "y_m": X[1],
+                             "z_m": X[2], "setting_px": q[0][0] - q[1][0] + 0.5 * n * (k_x[0] + k_x[1]),
+                             "sd_arcmin": proc.nonius_sd_rad * RAD_TO_ARCMIN})
+            if rep >= proc.n_vernier:
+                continue
             for i, e in enumerate(EYES):
                 for a, ax, kk in ((0, "x", k_x), (1, "y", k_y)):
                     rows.append({"kind": "vernier", "eye": e, "axis": ax, "depth_m": z, "x_m": X[0], "y_m": X[1],

@@ -92,7 +92,9 @@ def near_field_procedure(station: StationProfile):
     from calibration.near_field import NearFieldProcedure
 
     return NearFieldProcedure(tuple(station.near_field_depths_m), station.near_field_nonius_sd_rad,
-                              station.near_field_vernier_sd_rad, int(station.near_field_repeats))
+                              station.near_field_vernier_sd_rad, int(station.near_field_repeats),
+                              nonius_repeats=int(station.near_field_nonius_repeats),
+                              vernier_repeats=int(station.near_field_vernier_repeats))
 
 
 def device_ipd_setting_sd_m(headset: HeadsetProfile) -> float | None:

@@ -46,6 +46,34 @@ def test_near_field_noiseless_settings_recover_the_centres():
     assert abs(res.ipd_mm - ipd_true * 1e3) < 0.02
 
 
+def test_near_field_repeats_per_kind():
+    """The station's ``nonius_repeats`` and ``vernier_repeats`` (each defaulting to ``repeats``): the
+    settings written per depth and kind, the cost counted from them, and with equal repeats the
+    same draws in the same order as one ``repeats`` (seeded results stay as they were)."""
+    from arcal.eye import EyeModel
+    from arcal.profiles import load_station
+    from arcal.viewer import StereoViewer
+    from calibration.near_field import NearFieldProcedure, procedure_cost, simulate_settings
+    from simulation.station import near_field_procedure
+
+    h, _ = _world()
+    disp = h.nominal_display()
+    v = StereoViewer.from_ipd(63e-3, EyeModel())
+    proc = NearFieldProcedure(nonius_repeats=6, vernier_repeats=1)
+    rows = simulate_settings(v, disp, proc, np.random.default_rng(1))
+    for z in proc.depths_m:
+        kinds = [r["kind"] for r in rows if r["depth_m"] == z]
+        assert kinds.count("nonius") == 6 and kinds.count("vernier") == 4
+    assert proc.n_settings == len(rows) == 20 and procedure_cost(proc)["settings"] == 20
+    a = simulate_settings(v, disp, NearFieldProcedure(repeats=2), np.random.default_rng(2))
+    b = simulate_settings(v, disp, NearFieldProcedure(repeats=5, nonius_repeats=2, vernier_repeats=2),
+                          np.random.default_rng(2))
+    assert a == b
+    st = load_station("default")
+    p = near_field_procedure(st)
+    assert (p.n_nonius, p.n_vernier) == (st.near_field_nonius_repeats, st.near_field_vernier_repeats)
+
+
 def test_near_field_ipd_interval_covers_the_truth():
     """Over 40 seeded wearers (SPAAM's centres drawn from their own covariance, settings with the
     procedure's noise), the IPD's 95 % interval after the step covers the true IPD 32-40 times
@@ -302,3 +330,18 @@ def test_calibrate_spaam_takes_the_wearers_noparallax_nc(station_capture, statio
 
         nc_from_flag(str(tmp_path / "bad.json"))
     assert "bad.json" in str(exc.value) and "noparallax fit" in str(exc.value)
+
+
+@pytest.mark.parametrize("line, ok", [("nonius_repeats = 6\nvernier_repeats = 1", True), ("nonius_repeats = 0", False),
+                                      ("vernier_repeats = 41", False), ("nonius_repeats = 2.5", False)])
+def test_station_near_field_repeats_are_read_and_checked(line, ok, tmp_path):
+    from tests.conftest import REPO
+
+    t = (REPO / "data" / "stations" / "default.toml").read_text().replace("repeats = 2\n", f"repeats = 2\n{line}\n", 1)
+    (tmp_path / "st.toml").write_text(t)
+    if ok:
+        st = load_station(str(tmp_path / "st.toml"))
+        assert (st.near_field_nonius_repeats, st.near_field_vernier_repeats) == (6, 1)
+    else:
+        with pytest.raises(InputError, match="near_field"):
+            load_station(str(tmp_path / "st.toml"))
