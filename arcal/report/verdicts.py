@@ -334,7 +334,8 @@ def wearer_verdict(predicted, *, tolerance_arcmin: float, tolerance_jnd: float, 
         if budget and budget.get(worst["depth_m"]):
             why += f"; {budget[worst['depth_m']]} dominates"
         if near_field:
-            res["redo"] = (why + ": repeat the near-field step (more repeats, or depths nearer 0.35 m) or add SPAAM "
+            res["redo"] = (why + ": repeat the near-field step with more nonius settings (the station's [near_field] "
+                           "nonius_repeats: the nonius carries the IPD and the eye points' depth), or add SPAAM "
                            "alignments at 0.3-0.5 m")
         else:
             res["redo"] = (why + ": make the near-field step (nonius and vernier settings at 0.35 and 0.7 m; "
