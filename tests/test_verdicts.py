@@ -337,7 +337,9 @@ def test_calibrate_spaam_takes_the_wearers_noparallax_nc(station_capture, statio
 def test_station_near_field_repeats_are_read_and_checked(line, ok, tmp_path):
     from tests.conftest import REPO
 
-    t = (REPO / "data" / "stations" / "default.toml").read_text().replace("repeats = 2\n", f"repeats = 2\n{line}\n", 1)
+    t = (REPO / "data" / "stations" / "default.toml").read_text()
+    t = t.replace("nonius_repeats = 6\n", "").replace("vernier_repeats = 1\n", "")
+    t = t.replace("repeats = 2\n", f"repeats = 2\n{line}\n", 1)
     (tmp_path / "st.toml").write_text(t)
     if ok:
         st = load_station(str(tmp_path / "st.toml"))
