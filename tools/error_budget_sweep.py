@@ -393,18 +393,24 @@ def main(argv=None) -> int:
         s["verdicts"] = verdict_summary(rows)
         print(json.dumps(s, indent=1) if args.json else _table(s))
         return 0
-    out = Path(args.out)
-    todo = [k for k in range(args.first, args.first + args.tasks) if k not in _done(out)]
-    print(f"{len(todo)} tasks to run ({args.tasks - len(todo)} already in {out})", file=sys.stderr)
+    run_tasks(run_task, range(args.first, args.first + args.tasks), Path(args.out), workers=args.workers)
+    return 0
+
+
+def run_tasks(fn, tasks, out: Path, *, workers: int) -> None:
+    """``fn(k)`` for each task index not yet in ``out``, in ``workers`` spawned processes, each row
+    appended to ``out`` as one JSON line as it finishes (a killed run keeps what it finished)."""
     import multiprocessing as mp
 
+    tasks = list(tasks)
+    todo = [k for k in tasks if k not in _done(out)]
+    print(f"{len(todo)} tasks to run ({len(tasks) - len(todo)} already in {out})", file=sys.stderr)
     ctx = mp.get_context("spawn")
-    with ctx.Pool(args.workers, maxtasksperchild=20) as pool, open(out, "a") as f:
-        for i, row in enumerate(pool.imap_unordered(run_task, todo)):
+    with ctx.Pool(workers, maxtasksperchild=20) as pool, open(out, "a") as f:
+        for i, row in enumerate(pool.imap_unordered(fn, todo)):
             f.write(json.dumps(row) + "\n")
             f.flush()
             print(f"task {row['task']} done ({i + 1}/{len(todo)})", file=sys.stderr, flush=True)
-    return 0
 
 
 if __name__ == "__main__":

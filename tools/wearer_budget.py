@@ -212,23 +212,12 @@ def main(argv=None) -> int:
         s = summarise(rows)
         print(json.dumps(s, indent=1) if args.json else _table(s))
         return 0
-    out = Path(args.out)
     n_hs, n_sc = len(ebs.HEADSETS), len(ebs.SCALES)
     # the error-budget sweep's task indices of this headset at 1x tolerance
     ks = [k for k in range(args.first, args.first + 40 * args.tasks)
           if ebs.HEADSETS[k % n_hs] == args.headset and ebs.SCALES[(k // n_hs) % n_sc] == 1.0][:args.tasks]
-    todo = [k for k in ks if k not in ebs._done(out)]
-    print(f"{len(todo)} tasks to run ({len(ks) - len(todo)} already in {out})", file=sys.stderr)
-    import multiprocessing as mp
-
-    ctx = mp.get_context("spawn")
-    with ctx.Pool(args.workers, maxtasksperchild=20) as pool, open(out, "a") as f:
-        for i, row in enumerate(pool.imap_unordered(run_task, todo)):
-            f.write(json.dumps(row) + "\n")
-            f.flush()
-            print(f"task {row['task']} done ({i + 1}/{len(todo)})", file=sys.stderr, flush=True)
+    ebs.run_tasks(run_task, ks, Path(args.out), workers=args.workers)
     return 0
-
 
 if __name__ == "__main__":
     sys.exit(main())
