@@ -561,15 +561,23 @@ def manifest_template(*, camera_size_px=None, display_size_px=None, board_toml: 
 #   arcal calibrate display THIS_FOLDER --camera station.cameramodel --out display.json
 #   arcal calibrate spaam THIS_FOLDER --display display.json --out calibration.json
 # Every path is relative to this folder (no absolute paths, no ".."). Documentation: docs/camera.md.
+# Units: a key whose name ends in its unit (_m, _px, _deg) takes a bare number in that unit; a key
+# without one (square, marker) takes a quantity with its unit written, such as "35mm".
 
 arcal = "{TYPE_TAG}"   # the type tag: do not change
 version = 2                  # the manifest's version (this arcal reads 1 and 2)
 
 # The intrinsics images: a glob inside this folder ("intrinsics/*.png"), or a list
-# [{{image = "intrinsics/000.png"}}, ...]. Empty: none yet.
+# [{{image = "intrinsics/000.png"}}, ...]. Empty: none yet. How many: 20 or more, the board tilted
+# and reaching every part of the image (the simulated station takes 40; fewer widen the display's
+# and the registration's intervals).
 intrinsics = []
 
 # alignments = "alignments.csv"   # SPAAM alignments: eye,u_px,v_px,x_m,y_m,z_m[,fx_m,fy_m,fz_m]
+#   u_px, v_px: the display pixel the user put on the target (OpenCV pixels: x right, y down, from the
+#   top-left pixel's centre); x_m, y_m, z_m: the target in the headset frame as the tracker gives it
+#   (metres, x right, y up, z back: a target ahead has z < 0); fx_m, fy_m, fz_m: the point the user
+#   fixated, where not the target. How many: 20-30 per eye over 0.5-2 m (the simulated station 30).
 
 # The station camera's image size (every image is checked against it).
 [camera]
