@@ -5,9 +5,11 @@ The command line turns any :class:`ArcalError` into one line on stderr and exit 
 its traceback and exits 1. Bad input is caught where it is read and raised as :class:`InputError`
 naming the file (``source``) and the field.
 
-:class:`ArcalWarning` (and any other warning raised while a command runs) is collected by the
-command line: it goes into the JSON's ``warnings`` with ``--json``, onto the one error line when
-the command fails, else one ``arcal: warning:`` line each on stderr.
+:class:`ArcalWarning` is collected by the command line: it goes into the JSON's ``warnings`` with
+``--json``, onto the one error line when the command fails, else one ``arcal: warning:`` line each
+on stderr. Any other warning raised while a command runs (a library's, such as numpy's
+floating-point RuntimeWarning) is a note about a computation, not about the input: the JSON's
+``library_notes``, else an ``arcal: note:`` line with where it was raised; an error line leaves it off.
 """
 
 from __future__ import annotations

@@ -195,29 +195,24 @@ def _where(w) -> str:
     return f"{f.name}:{w.lineno}"
 
 
-def take_warnings(*, notes: bool = False) -> list[str]:
-    """The warnings raised since the command started (and not yet taken), one line each, in order:
-    arcal's own (:class:`~arcal.errors.ArcalWarning`, about the input or the result) as their text.
-    With ``notes``, the others too (a library's, e.g. numpy's floating-point RuntimeWarning: about a
-    computation inside arcal, not a verdict on the input), each ``note: CATEGORY at WHERE: text``;
-    without, those are dropped."""
+def take_warnings() -> tuple[list[str], list[str]]:
+    """The warnings raised since the command started (and not yet taken), one line each, in order,
+    as ``(arcal's, notes)``: arcal's own (:class:`~arcal.errors.ArcalWarning`, about the input or the
+    result) as their text; the others (a library's, e.g. numpy's floating-point RuntimeWarning:
+    about a computation inside arcal, not a verdict on the input) as ``CATEGORY at WHERE: text``."""
     global _TAKEN
     if _CAUGHT is None:
-        return []
+        return [], []
     new = _CAUGHT[_TAKEN:]
     _TAKEN = len(_CAUGHT)
-    out = []
+    own, notes = [], []
     for w in new:
         text = " ".join(str(w.message).split())
-        if issubclass(w.category, ArcalWarning):
-            line = text
-        elif notes:
-            line = f"note: {w.category.__name__} at {_where(w)}: {text}"
-        else:
-            continue
+        out, line = (own, text) if issubclass(w.category, ArcalWarning) else (
+            notes, f"{w.category.__name__} at {_where(w)}: {text}")
         if line not in out:
             out.append(line)
-    return out
+    return own, notes
 
 
 def printable(text: str) -> str:
@@ -230,12 +225,11 @@ def emit(result: dict, args, text: str) -> int:
     """Print ``result`` as JSON with ``--json`` (the warnings raised while the command ran added
     to its ``warnings``), else the human-readable ``text``."""
     if getattr(args, "json", False):
-        caught = take_warnings(notes=True)
-        own = [w for w in caught if not w.startswith("note: ")]
+        own, notes = take_warnings()
         if own:
             result = {**result, "warnings": list(result.get("warnings") or []) + own}
-        if len(own) < len(caught):
-            result = {**result, "library_notes": [w[len("note: "):] for w in caught if w.startswith("note: ")]}
+        if notes:
+            result = {**result, "library_notes": notes}
         json.dump(to_jsonable(result), sys.stdout, indent=2, allow_nan=False)
         sys.stdout.write("\n")
     else:

@@ -286,7 +286,7 @@ def _strip_prefix(msg: str) -> str:
 
 def _error_line(msg: str) -> str:
     msg = _strip_prefix(" ".join(str(msg).split()))
-    pending = take_warnings()
+    pending, _ = take_warnings()  # a library's notes are left off: the error says what went wrong
     if pending:
         msg += f" (warnings: {'; '.join(pending)})"
     return printable(f"arcal: error: {msg}")
@@ -323,8 +323,11 @@ def _run(argv, debug: bool) -> int:
         _set_signal_handlers(dict.fromkeys(_SIGNALS, _on_signal))  # again, after the native imports
         rc = int(args.func(args) or 0)
         raise_if_signalled()  # a signal whose raise a library swallowed: not a success
-        for w in take_warnings(notes=True):
-            print(printable(f"arcal: {w}" if w.startswith("note: ") else f"arcal: warning: {w}"), file=sys.stderr)
+        own, notes = take_warnings()
+        for w in notes:
+            print(printable(f"arcal: note: {w}"), file=sys.stderr)
+        for w in own:
+            print(printable(f"arcal: warning: {w}"), file=sys.stderr)
         return rc
     except SystemExit as exc:  # --help, --version
         return exc.code if isinstance(exc.code, int) else 0
