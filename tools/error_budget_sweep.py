@@ -377,17 +377,27 @@ def _table(summary: dict) -> str:
     return "\n".join(lines)
 
 
-def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--tasks", type=int, default=200, help="number of (unit, user) tasks (default 200)")
+def sweep_arguments(ap, *, tasks: int, out: str) -> None:
+    """The flags every sweep tool shares: how many tasks from which, workers, output, summary."""
+    ap.add_argument("--tasks", type=int, default=tasks, help=f"number of (unit, user) tasks (default {tasks})")
     ap.add_argument("--first", type=int, default=0, help="first task index (default 0)")
     ap.add_argument("--workers", type=int, default=2, help="worker processes (default 2)")
-    ap.add_argument("--out", default="budget.jsonl", help="JSON lines, appended to (default budget.jsonl)")
+    ap.add_argument("--out", default=out, help=f"JSON lines, appended to (default {out})")
     ap.add_argument("--summarise", metavar="JSONL", help="summarise a finished (or partial) sweep and exit")
     ap.add_argument("--json", action="store_true", help="with --summarise: print JSON, not tables")
+
+
+def read_rows(path) -> list[dict]:
+    """The rows of a sweep's JSON lines."""
+    return [json.loads(x) for x in Path(path).read_text().splitlines() if x.strip()]
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    sweep_arguments(ap, tasks=200, out="budget.jsonl")
     args = ap.parse_args(argv)
     if args.summarise:
-        rows = [json.loads(x) for x in Path(args.summarise).read_text().splitlines() if x.strip()]
+        rows = read_rows(args.summarise)
         s = summarise(rows)
         s["budget"] = budget(rows)
         s["verdicts"] = verdict_summary(rows)

@@ -198,17 +198,12 @@ def _table(s: dict) -> str:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--tasks", type=int, default=16, help="number of tasks (default 16)")
-    ap.add_argument("--first", type=int, default=0, help="first task index (default 0)")
+    ebs.sweep_arguments(ap, tasks=16, out="wearer.jsonl")
     ap.add_argument("--headset", choices=ebs.HEADSETS, default="hololens1",
                     help="run only the tasks of this headset at 1x tolerance (default hololens1)")
-    ap.add_argument("--workers", type=int, default=2, help="worker processes (default 2)")
-    ap.add_argument("--out", default="wearer.jsonl", help="JSON lines, appended to (default wearer.jsonl)")
-    ap.add_argument("--summarise", metavar="JSONL", help="summarise a finished (or partial) run and exit")
-    ap.add_argument("--json", action="store_true", help="with --summarise: print JSON, not tables")
     args = ap.parse_args(argv)
     if args.summarise:
-        rows = [json.loads(x) for x in Path(args.summarise).read_text().splitlines() if x.strip()]
+        rows = ebs.read_rows(args.summarise)
         s = summarise(rows)
         print(json.dumps(s, indent=1) if args.json else _table(s))
         return 0
